@@ -1,0 +1,9 @@
+"""The wire contract every curiosity-swarm process shares.
+
+`keys` builds every Zenoh key expression, `messages` defines the typed messages and their
+msgpack codec, `config` loads frozen typed configs from TOML (unknown keys are errors), and
+`robot` fixes the robot body whose units the sense and act messages use. Nothing here imports
+zenoh except `node`, the one place where sessions are opened.
+"""
+
+PROTOCOL_VERSION = 1

@@ -1,0 +1,186 @@
+"""Robots never leave the maze; isolated robots are bit-for-bit independent of each other."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from world_server.arena import load_arena
+from world_server.world import World
+
+R = 8.0
+SLOP = 0.01
+# Worst overlap for a step (measured over 40 runs of 6 robots x 2500 full-speed steps: 0.032
+# isolated, 0.226 shared): a robot pushed across an acute corner, or shoved into a wall by
+# another robot in a shared arena.
+TOLERANCE = {"isolated": 0.1, "shared": 0.5}
+ROBOT_TOLERANCE = 0.5  # worst overlap of two robots shoving each other against a wall
+
+
+def _wall_overlap(arena, xy):
+    """How far each disc (M, 2) reaches past the nearest wall (positive = overlapping)."""
+    a, b = arena.walls[:, :2], arena.walls[:, 2:]
+    e = b - a
+    rel = xy[:, None, :] - a[None]
+    t = np.clip(np.einsum("mwk,wk->mw", rel, e) / np.einsum("wk,wk->w", e, e), 0, 1)
+    gap = np.linalg.norm(rel - t[..., None] * e[None], axis=-1).min(axis=1)
+    return R - gap
+
+
+def _drive(world, commands):
+    traj = []
+    for cmd in commands:
+        traj.append(world.step(cmd).xy.copy())
+    return np.array(traj)
+
+
+def _full_speed_commands(rng, steps, n):
+    """Full-speed commands that switch every few dozen steps: bangs into corners included."""
+    cmd = np.zeros((steps, n, 2))
+    switch = rng.integers(10, 80)
+    for s in range(0, steps, switch):
+        cmd[s : s + switch, :, 0] = rng.choice([-1.0, 1.0], size=n)
+        cmd[s : s + switch, :, 1] = rng.choice([-20.0, 0.0, 20.0], size=n)
+    return cmd
+
+
+@settings(max_examples=6, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    arena_name=st.sampled_from(["medium", "hard"]),
+    mode=st.sampled_from(["isolated", "shared"]),
+)
+def test_robots_never_leave_the_arena_or_cross_a_wall(seed, arena_name, mode):
+    rng = np.random.default_rng(seed)
+    world = World(arena_name, mode=mode)
+    n = 6
+    world.add_robots(n)
+    traj = _drive(world, _full_speed_commands(rng, 2500, n)).reshape(-1, 2)
+    arena = world.arena
+    assert arena.contains(traj).all()
+    assert _wall_overlap(arena, traj).max() <= TOLERANCE[mode]
+    if mode == "shared":
+        final = world.xy
+        gaps = np.linalg.norm(final[:, None] - final[None], axis=-1) + np.eye(n) * 1e9
+        assert gaps.min() >= 2 * R - ROBOT_TOLERANCE
+
+
+def test_a_robot_stuck_in_a_corner_at_full_speed_stays_in():
+    world = World("hard", mode="isolated")
+    world.add_robot()
+    # drive straight into the start chamber's wall for a long time
+    traj = _drive(world, np.tile([[[1.0, 0.0]]], (600, 1, 1)))
+    world.reset()
+    turned = _drive(world, np.tile([[[1.0, 20.0]]], (30, 1, 1)))
+    more = _drive(world, np.tile([[[1.0, 0.0]]], (800, 1, 1)))
+    allxy = np.concatenate([traj, turned, more]).reshape(-1, 2)
+    assert world.arena.contains(allxy).all()
+    assert _wall_overlap(world.arena, allxy).max() <= TOLERANCE["isolated"]
+
+
+def test_driving_into_a_wall_achieves_no_translation():
+    world = World("hard", mode="isolated")
+    world.add_robot()
+    res = None
+    for _ in range(400):  # the start chamber is less than 200 units wide
+        res = world.step(np.array([[1.0, 0.0]]))
+    assert abs(res.translation_units[0]) < 1e-2  # the wall ahead is not quite square
+    assert res.rotation_deg[0] == 0.0
+    free = World("hard", mode="isolated")
+    free.add_robot()
+    res = free.step(np.array([[0.7, 12.5]]))
+    assert res.translation_units[0] == pytest.approx(0.7, abs=1e-9)
+    assert res.rotation_deg[0] == 12.5
+
+
+def test_commands_are_clipped_and_non_finite_commands_do_nothing():
+    world = World("hard", mode="isolated")
+    world.add_robots(3)
+    res = world.step(np.array([[5.0, 90.0], [np.nan, 10.0], [0.5, np.inf]]))
+    assert res.translation_units[0] == pytest.approx(1.0)
+    assert res.rotation_deg.tolist() == [20.0, 10.0, 0.0]
+    assert res.translation_units[1] == 0.0
+    assert res.translation_units[2] == pytest.approx(0.5)
+
+
+def test_isolated_robot_is_bit_identical_alone_or_among_a_thousand():
+    rng = np.random.default_rng(11)
+    steps = 300
+    cmds = _full_speed_commands(rng, steps, 1)[:, 0]  # the watched robot's commands
+    alone = World("hard", mode="isolated")
+    alone.add_robot()
+    ref = _drive(alone, cmds[:, None, :])[:, 0]
+    for n, slot in ((1000, 0), (1000, 737), (7, 3)):
+        crowd = World("hard", mode="isolated")
+        crowd.add_robots(n)
+        others = rng.uniform(-1, 1, size=(steps, n, 2)) * [1.0, 20.0]
+        others[:, slot] = cmds
+        got = _drive(crowd, others)[:, slot]
+        assert np.array_equal(got, ref), f"robot in slot {slot} of {n} diverged"
+    assert _wall_overlap(alone.arena, ref).max() > -1.0  # it did bang into walls
+
+
+def test_removing_other_robots_does_not_disturb_an_isolated_robot():
+    rng = np.random.default_rng(5)
+    cmds = _full_speed_commands(rng, 400, 1)[:, 0]
+    alone = World("medium", mode="isolated")
+    alone.add_robot()
+    ref = _drive(alone, cmds[:, None, :])[:, 0]
+    world = World("medium", mode="isolated")
+    world.add_robots(5)
+    traj = []
+    for t, cmd in enumerate(cmds):
+        if t == 100:
+            world.remove_robot(0)
+            world.remove_robot(3)
+        if t == 200:
+            world.add_robot()  # reuses a freed index and arena copy
+        full = np.zeros((world.capacity, 2))
+        full[2] = cmd
+        traj.append(world.step(full).xy[2].copy())
+    assert np.array_equal(np.array(traj), ref)
+
+
+def test_reset_robot_moves_exactly_like_a_fresh_one():
+    rng = np.random.default_rng(3)
+    cmds = _full_speed_commands(rng, 300, 1)
+    fresh = World("hard", mode="isolated")
+    fresh.add_robot()
+    ref = _drive(fresh, cmds)
+    used = World("hard", mode="isolated")
+    used.add_robot()
+    _drive(used, _full_speed_commands(rng, 500, 1))
+    used.reset()
+    assert np.array_equal(used.xy[0], fresh.arena.start_xy)
+    assert np.array_equal(_drive(used, cmds), ref)
+
+
+def test_same_commands_same_trajectories_in_both_modes():
+    for mode in ("isolated", "shared"):
+        rng = np.random.default_rng(9)
+        cmds = _full_speed_commands(rng, 500, 5)
+        runs = []
+        for _ in range(2):
+            world = World("medium", mode=mode)
+            world.add_robots(5)
+            runs.append(_drive(world, cmds))
+        assert np.array_equal(runs[0], runs[1])
+
+
+def test_shared_robots_start_apart_and_block_each_other():
+    world = World("hard", mode="shared")
+    world.add_robots(12)
+    xy = world.xy
+    gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(12) * 1e9
+    assert gaps.min() >= 2 * R
+    assert np.array_equal(xy[0], world.arena.start_xy)
+    # two robots driven head-on stop at contact instead of passing through
+    duel = World(load_arena("medium"), mode="shared")
+    duel.add_robots(2)
+    duel.physics.place([0, 1], np.array([[100.0, 30.0], [140.0, 30.0]]))
+    duel.xy[:] = [[100.0, 30.0], [140.0, 30.0]]
+    duel._set_heading(np.array([0, 1]), np.array([0.0, np.pi]))
+    for _ in range(60):
+        res = duel.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
+    assert res.xy[0, 0] < res.xy[1, 0]
+    assert np.linalg.norm(res.xy[0] - res.xy[1]) >= 2 * R - SLOP - 1e-6

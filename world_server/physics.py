@@ -1,0 +1,322 @@
+"""Disc robots in pymunk: one space for all robots, contacts resolved by pymunk.
+
+Modes
+-----
+``shared``: every robot lives in one copy of the arena and collides with the others.
+``isolated``: every robot gets its own copy of the arena's walls, placed side by side in one
+space, so robots never touch (the paper's independent runs). pymunk uses a spatial hash whose
+cell is exactly one copy: a robot's broad phase only ever meets its own walls, so the cost of
+a step grows linearly with the number of robots even when 1000 of them sit on the start point.
+
+Bit-for-bit independence
+------------------------
+An isolated robot's trajectory must not depend on how many other robots share the space or in
+which copy it sits. Every copy therefore lies in the same binade of float64, [2**20, 2**21),
+at offsets that are multiples of a power-of-two pitch: adding or removing such an offset is
+exact, and every rounding pymunk does on absolute coordinates is the same rounding in every
+copy. Positions handed in and out of `Physics` are local arena coordinates. (The price is a
+resolution of 2**-32 units, about 2e-10, far below anything the robots can sense.)
+
+One control step is 1 + ``settle_steps`` pymunk steps of dt = 1. The first moves each robot
+with its command velocity and finds the contacts; with damping 0, pymunk then solves the
+contacts from rest, so the settle steps only apply position corrections. One correction
+resolves a push into a flat wall, not a push across an acute corner or a robot squeezed
+between a wall and another robot. Measured over 120,000 full-speed robot-steps per setting in
+both mazes, worst wall overlap after 1, 2, 3 corrections: 0.49, 0.066, 0.025 units (isolated);
+in a shared arena 0.49 and 0.038 units after 2 and 3, and robots overlapping each other by
+0.82 and 0.31. Hence the default of 3. Every robot
+gets the same number of steps, so no robot's motion depends on another's contacts.
+Friction and elasticity are zero and the moment of inertia infinite: contacts never rotate
+a robot, they only stop or slide it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pymunk
+import pymunk.batch as pb
+
+from world_server.arena import Arena
+
+Mode = Literal["isolated", "shared"]
+
+_BINADE = 2.0**20  # every coordinate pymunk sees lies in [2**20, 2**21)
+_MARGIN_UNITS = 64.0
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """pymunk settings. A robot may overlap a wall by ``collision_slop_units`` at rest, by a few
+    hundredths of a unit for a step when pushed across an acute corner, and by a few tenths
+    when another robot shoves it into a wall (shared arena)."""
+
+    collision_slop_units: float = 0.01
+    solver_iterations: int = 10
+    settle_steps: int = 3
+
+    def __post_init__(self) -> None:
+        if not 0 < self.collision_slop_units < 1:
+            raise ValueError(
+                f"collision_slop_units must be in (0, 1), got {self.collision_slop_units}"
+            )
+        if self.solver_iterations < 1:
+            raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
+        if self.settle_steps < 1:
+            raise ValueError(f"settle_steps must be >= 1, got {self.settle_steps}")
+
+
+class Physics:
+    """Robots as pymunk discs. Robots are addressed by index ``0 .. capacity-1``."""
+
+    def __init__(
+        self, arena: Arena, radius_units: float, *, mode: Mode, config: PhysicsConfig | None = None
+    ) -> None:
+        if mode not in ("isolated", "shared"):
+            raise ValueError(f"mode must be 'isolated' or 'shared', got {mode!r}")
+        self.arena = arena
+        self.mode = mode
+        self.radius = float(radius_units)
+        self.config = config or PhysicsConfig()
+        x0, y0, x1, y1 = arena.bounds
+        span = max(x1 - x0, y1 - y0) + 2 * (self.radius + _MARGIN_UNITS)
+        self.pitch = float(2 ** math.ceil(math.log2(span)))
+        self.columns = int(_BINADE // self.pitch)
+        self._shift = np.array(
+            [
+                math.ceil(_MARGIN_UNITS + self.radius - x0),
+                math.ceil(_MARGIN_UNITS + self.radius - y0),
+            ],
+            dtype=float,
+        )
+        self.space = pymunk.Space()
+        self.space.iterations = self.config.solver_iterations
+        self.space.collision_slop = self.config.collision_slop_units
+        self.space.collision_bias = 0.0  # correct the whole overlap in the settle step
+        self.space.damping = 0.0  # velocities end every pymunk step at rest: see `step`
+        self._hash_cells = 0
+        self._segments: list[pymunk.Segment] = []
+        self._copies: list[bool] = []  # copy index -> in use
+        self._bodies: list[pymunk.Body | None] = []
+        self._offsets = np.zeros((0, 2))
+        self._copy_of: list[int] = []
+        self._order = np.zeros(0, dtype=np.int64)  # native body order -> robot index
+        self._vel_buf = pb.Buffer()
+        self._vel = np.zeros(0)
+        self._active = np.zeros(0, dtype=bool)
+        if mode == "shared":
+            self._add_copy()
+
+    # -- robots -------------------------------------------------------------------------
+    @property
+    def capacity(self) -> int:
+        return len(self._bodies)
+
+    @property
+    def active(self) -> np.ndarray:
+        """Which robot indices hold a robot (a read-only view)."""
+        return self._active
+
+    def add_robot(self, xy: tuple[float, float]) -> int:
+        """Add a robot at local position `xy`; returns its index (a freed index is reused)."""
+        try:
+            idx = self._bodies.index(None)
+        except ValueError:
+            idx = len(self._bodies)
+            self._bodies.append(None)
+            self._copy_of.append(-1)
+            self._offsets = np.vstack([self._offsets, np.zeros((1, 2))])
+        copy = 0 if self.mode == "shared" else self._free_copy()
+        self._copy_of[idx] = copy
+        self._offsets[idx] = self._copy_offset(copy)
+        self._spawn(idx, xy)
+        self._reorder()
+        return idx
+
+    def remove_robot(self, idx: int) -> None:
+        self._despawn(idx)
+        if self.mode == "isolated":
+            self._copies[self._copy_of[idx]] = False
+        self._copy_of[idx] = -1
+        self._reorder()
+
+    def place(self, indices: np.ndarray | list[int], xy: np.ndarray) -> None:
+        """Put robots `indices` at local positions `xy` (k, 2), at rest.
+
+        A placed robot is a new pymunk body: no velocity, position correction or cached
+        contact survives from before, so a robot placed at the start pose moves exactly as a
+        robot just added there.
+        """
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        for idx, p in zip(indices, xy, strict=True):
+            self._despawn(int(idx))
+            self._spawn(int(idx), p)
+        self._reorder()
+
+    def positions(self) -> np.ndarray:
+        """Local positions (capacity, 2); removed robots read NaN."""
+        native = self._get_positions()[: len(self._order)]
+        if self._identity:
+            return native - self._offsets  # a fresh C-contiguous (N, 2) array
+        out = np.full((self.capacity, 2), np.nan)
+        out[self._order] = native - self._offsets[self._order]
+        return out
+
+    def step(self, velocity: np.ndarray) -> np.ndarray:
+        """Move every robot by `velocity` (capacity, 2) units/step; returns local positions."""
+        n = len(self._order)
+        vel = self._vel.reshape(-1, 2)
+        vel[:n] = velocity if self._identity else velocity[self._order]
+        self._set_velocities()
+        for _ in range(1 + self.config.settle_steps):
+            self.space.step(1.0)
+        return self.positions()
+
+    # -- internals ----------------------------------------------------------------------
+    def _spawn(self, idx: int, xy: np.ndarray | tuple[float, float]) -> None:
+        body = pymunk.Body(1.0, math.inf)
+        body.position = tuple(self._offsets[idx] + np.asarray(xy, dtype=float))
+        shape = pymunk.Circle(body, self.radius)
+        shape.friction = 0.0
+        shape.elasticity = 0.0
+        self.space.add(body, shape)
+        self._bodies[idx] = body
+
+    def _despawn(self, idx: int) -> None:
+        body = self._require(idx)
+        self.space.remove(body, *body.shapes)
+        self._bodies[idx] = None
+
+    def _require(self, idx: int) -> pymunk.Body:
+        body = self._bodies[idx] if 0 <= idx < len(self._bodies) else None
+        if body is None:
+            raise KeyError(f"no robot with index {idx}")
+        return body
+
+    def _free_copy(self) -> int:
+        try:
+            copy = self._copies.index(False)
+            self._copies[copy] = True
+            return copy
+        except ValueError:
+            return self._add_copy()
+
+    def _add_copy(self) -> int:
+        copy = len(self._copies)
+        if copy >= self.columns * self.columns:
+            raise RuntimeError(f"more than {self.columns**2} isolated arena copies")
+        off = self._copy_offset(copy)
+        new = []
+        for x1, y1, x2, y2 in self.arena.walls:
+            seg = pymunk.Segment(
+                self.space.static_body, (off[0] + x1, off[1] + y1), (off[0] + x2, off[1] + y2), 0.0
+            )
+            seg.friction = 0.0
+            seg.elasticity = 0.0
+            new.append(seg)
+        self._segments.extend(new)
+        self._copies.append(True)
+        if self._hash_cells < _hash_size(len(self._copies), self.mode):
+            self._rebuild_hash()
+        else:
+            self.space.add(*new)
+        return copy
+
+    def _rebuild_hash(self) -> None:
+        """Size pymunk's spatial hash to the copies, re-inserting the walls in canonical order.
+
+        A hash cell is one arena copy (isolated) or four robot radii (shared). Bins list shapes
+        in insertion order; re-adding every wall copy by copy keeps the order in which a robot
+        meets its own walls, hence its contact order, the same however the space grew.
+        """
+        present = [s for s in self._segments if s.space is not None]
+        if present:
+            self.space.remove(*present)
+        self._hash_cells = _hash_size(len(self._copies), self.mode)
+        cell = self.pitch if self.mode == "isolated" else 4 * self.radius
+        self.space.use_spatial_hash(cell, self._hash_cells)
+        self.space.add(*self._segments)
+
+    def _copy_offset(self, copy: int) -> np.ndarray:
+        col, row = copy % self.columns, copy // self.columns
+        return np.array([_BINADE + col * self.pitch, _BINADE + row * self.pitch]) + self._shift
+
+    def _reorder(self) -> None:
+        """Map pymunk's native body order (dynamic bodies first) to robot indices."""
+        by_id = {b.id: i for i, b in enumerate(self._bodies) if b is not None}
+        buf = pb.Buffer()
+        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, buf)
+        ids = np.frombuffer(buf.int_buf(), dtype=np.uintp)
+        self._order = np.array([by_id[i] for i in ids if i in by_id], dtype=np.int64)
+        self._active = np.array([b is not None for b in self._bodies], dtype=bool)
+        self._active.flags.writeable = False
+        self._identity = bool(np.array_equal(self._order, np.arange(len(self._bodies))))
+        if not all(i in by_id for i in ids[: len(self._order)]):
+            raise RuntimeError("pymunk no longer lists dynamic bodies before static ones")
+        n_bodies = len(ids)  # static bodies come last and keep velocity zero
+        self._vel = np.zeros(2 * n_bodies)
+        self._vel_buf.set_float_buf(self._vel)
+        self._get_buf = pb.Buffer()  # pymunk owns (and may grow) the memory it writes into
+        self._set_call = _BatchCall(self.space, pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
+        self._get_call = _BatchCall(self.space, pb.BodyFields.POSITION, self._get_buf, set_=False)
+
+    def _set_velocities(self) -> None:
+        self._set_call()
+
+    def _get_positions(self) -> np.ndarray:
+        return self._get_call().reshape(-1, 2)
+
+
+def _hash_size(copies: int, mode: str) -> int:
+    """Bins of the spatial hash: a prime >= 2 x copies (isolated) or 1031 (shared)."""
+    want = 1031 if mode == "shared" else max(31, 2 * copies)
+    want += want % 2 == 0
+    while any(want % p == 0 for p in range(3, int(want**0.5) + 1, 2)):
+        want += 2
+    return want
+
+
+class _BatchCall:
+    """`pymunk.batch` get or set of one field, with the cffi arguments built once.
+
+    ``pymunk.batch.get_space_bodies`` and ``set_space_bodies`` build their cffi arguments on
+    every call, which costs more than the copy itself for a few dozen robots. This runs the same
+    native iterators with the arguments built once. A get writes into pymunk's own buffer (the
+    iterator appends, growing it when needed); the numpy view of it is rebuilt only when the
+    buffer moves.
+    """
+
+    def __init__(
+        self, space: pymunk.Space, fields: pb.BodyFields, buffer: pb.Buffer, *, set_: bool
+    ) -> None:
+        self._space = space._space
+        self._array = buffer._float_arr
+        self._set = set_
+        self._data = pb.ffi.new("pmBatchedData *")
+        self._data.fields = fields.value
+        self._data.floatArray = self._array
+        self._data.intArray = buffer._int_arr
+        name = "pmSpaceBodySetIteratorFuncBatched" if set_ else "pmSpaceBodyGetIteratorFuncBatched"
+        self._func = pb.ffi.addressof(pb.lib, name)
+        self._each = pb.lib.cpSpaceEachBody
+        self._num = self._array.num
+        self._view = np.zeros(0)
+        self._where = None
+
+    def __call__(self) -> np.ndarray:
+        if self._set:
+            self._array.num = 0  # the set iterator reads from the start of the array
+            self._each(self._space, self._func, self._data)
+            self._array.num = self._num
+            return self._view
+        self._array.num = 0
+        self._each(self._space, self._func, self._data)
+        where = int(pb.ffi.cast("uintptr_t", self._array.arr))
+        if where != self._where or len(self._view) != self._array.num:
+            size = pb.ffi.sizeof("cpFloat") * self._array.num
+            self._view = np.frombuffer(pb.ffi.buffer(self._array.arr, size))
+            self._where = where
+        return self._view

@@ -1,0 +1,235 @@
+"""The World: an arena, its robots' bodies (pymunk) and their IR sensors, stepped together.
+
+Update order of one step (the only place it is written):
+
+1. Commands (translation in units/step, rotation in degrees/step) are clipped to the robot's
+   limits; a non-finite command counts as zero.
+2. Every heading turns by its rotation (headings are kept in [0, 2 pi)). A frictionless disc
+   is never stopped from turning, so the rotation achieved is the rotation commanded.
+3. pymunk moves every robot by its translation along the new heading and resolves the
+   contacts with walls (and, in a shared arena, with the other robots).
+4. The translation achieved is the displacement projected on the new heading (a robot that
+   drives into a wall achieves less, a robot sliding along it achieves the along-heading part).
+5. The rays are cast from the new poses: these readings are what the robot senses next.
+
+Positions are local arena coordinates whatever the mode (see `physics` for the isolated
+copies). No zenoh here: `node` is the shell that serves a World over the network.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from swarm_protocol.robot import RobotConfig
+from world_server.arena import Arena, load_arena
+from world_server.physics import Physics, PhysicsConfig
+from world_server.sensors import RayLayout, SensorConfig, WallIndex, cast_rays
+
+Mode = Literal["isolated", "shared"]
+_RAD = np.pi / 180.0
+_TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """``arena`` is a packaged name (medium, hard) or the path of an arena JSON file."""
+
+    arena: str = "hard"
+    mode: Mode = "isolated"
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step did, per robot index (rows of removed robots are NaN)."""
+
+    readings: np.ndarray  # (N, 8) in [0, 1]
+    translation_units: np.ndarray  # (N,) achieved along the heading
+    rotation_deg: np.ndarray  # (N,) achieved
+    xy: np.ndarray  # (N, 2) new positions
+    heading_rad: np.ndarray  # (N,) new headings in [0, 2 pi)
+
+
+class World:
+    """Robots in one arena, isolated from each other or sharing it (`mode`)."""
+
+    def __init__(
+        self,
+        arena: Arena | str,
+        *,
+        mode: Mode = "isolated",
+        robot: RobotConfig | None = None,
+        sensors: SensorConfig | None = None,
+        physics: PhysicsConfig | None = None,
+    ) -> None:
+        self.arena = load_arena(arena) if isinstance(arena, str) else arena
+        self.mode = mode
+        self.robot = robot or RobotConfig()
+        self.sensor_config = sensors or SensorConfig()
+        self.physics = Physics(self.arena, self.robot.radius_units, mode=mode, config=physics)
+        self.layout = RayLayout.build(self.robot.radius_units, self.sensor_config)
+        self.walls = WallIndex(
+            self.arena.walls,
+            self.arena.bounds,
+            self.robot.radius_units + self.sensor_config.range_units,
+        )
+        self._start_heading = np.radians(self.arena.start_heading_deg)
+        self._start_xy = (
+            start_layout(self.arena, self.robot.radius_units)
+            if mode == "shared"
+            else np.array([self.arena.start_xy])
+        )
+        self.xy = np.zeros((0, 2))
+        self.heading_rad = np.zeros(0)
+        self._limits = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
+        self._heading_vec = np.zeros((0, 2))
+
+    @classmethod
+    def from_config(cls, config: WorldConfig, robot: RobotConfig | None = None) -> World:
+        return cls(
+            config.arena,
+            mode=config.mode,
+            robot=robot,
+            sensors=config.sensors,
+            physics=config.physics,
+        )
+
+    # -- membership ----------------------------------------------------------------------
+    @property
+    def capacity(self) -> int:
+        return self.physics.capacity
+
+    @property
+    def active(self) -> np.ndarray:
+        return self.physics.active
+
+    def start_pose(self, idx: int) -> tuple[np.ndarray, float]:
+        """Start position and heading of robot `idx` (distinct per robot in a shared arena)."""
+        if self.mode == "isolated":
+            return self._start_xy[0], self._start_heading
+        if idx >= len(self._start_xy):
+            raise ValueError(
+                f"the {self.arena.name} arena has room for "
+                f"{len(self._start_xy)} robots at its start, not {idx + 1}"
+            )
+        return self._start_xy[idx], self._start_heading
+
+    def add_robot(self) -> int:
+        """Add a robot at its start pose; returns its index."""
+        idx = (
+            self.physics.capacity
+            if self.physics.active.all()
+            else int(np.flatnonzero(~self.physics.active)[0])
+        )
+        xy, heading = self.start_pose(idx)
+        got = self.physics.add_robot(tuple(xy))
+        assert got == idx
+        if idx >= len(self.xy):
+            self.xy = np.vstack([self.xy, np.full((idx + 1 - len(self.xy), 2), np.nan)])
+        self._set_heading(idx, heading)
+        self.xy[idx] = xy
+        return idx
+
+    def add_robots(self, n: int) -> np.ndarray:
+        return np.array([self.add_robot() for _ in range(n)], dtype=np.int64)
+
+    def remove_robot(self, idx: int) -> None:
+        self.physics.remove_robot(idx)
+        self.xy[idx] = np.nan
+        self.heading_rad[idx] = np.nan
+        self._heading_vec[idx] = np.nan
+
+    def reset(self, indices: np.ndarray | list[int] | None = None) -> None:
+        """Put robots (all active ones by default) back at their start poses, at rest."""
+        idx = np.flatnonzero(self.active) if indices is None else np.asarray(indices, int)
+        if len(idx) == 0:
+            return
+        poses = [self.start_pose(int(i)) for i in idx]
+        xy = np.array([p[0] for p in poses])
+        self.physics.place(idx, xy)
+        self.xy[idx] = xy
+        self._set_heading(idx, np.array([p[1] for p in poses]))
+
+    def _set_heading(self, idx: int | np.ndarray, heading_rad: float | np.ndarray) -> None:
+        n = self.capacity
+        if len(self.heading_rad) < n:
+            grow = n - len(self.heading_rad)
+            self.heading_rad = np.concatenate([self.heading_rad, np.full(grow, np.nan)])
+            self._heading_vec = np.vstack([self._heading_vec, np.full((grow, 2), np.nan)])
+        h = np.remainder(heading_rad, _TWO_PI)
+        self.heading_rad[idx] = h
+        self._heading_vec[idx, 0] = np.cos(h)
+        self._heading_vec[idx, 1] = np.sin(h)
+
+    # -- stepping ------------------------------------------------------------------------
+    def sense(self) -> np.ndarray:
+        """Readings (N, 8) of the current poses (NaN rows for removed robots)."""
+        out = np.full((self.capacity, 8), np.nan)
+        act = self.active
+        if act.any():
+            out[act] = self._cast(self.xy[act], self.heading_vec[act])
+        return out
+
+    def step(self, commands: np.ndarray) -> StepResult:
+        """Apply `commands` (N, 2) = (translation units/step, rotation deg/step) to every robot."""
+        cmd = np.asarray(commands, dtype=float).reshape(self.capacity, 2)
+        if not np.isfinite(cmd).all():
+            cmd = np.where(np.isfinite(cmd), cmd, 0.0)
+        cmd = np.minimum(np.maximum(cmd, -self._limits), self._limits)
+        trans, rot_deg = cmd[:, 0], cmd[:, 1]
+        heading = np.remainder(self.heading_rad + rot_deg * _RAD, _TWO_PI)
+        vec = self._heading_vec
+        np.cos(heading, out=vec[:, 0])
+        np.sin(heading, out=vec[:, 1])
+        old_xy = self.xy
+        new_xy = self.physics.step(vec * trans[:, None])
+        moved = (new_xy - old_xy).view(np.complex128)[:, 0]
+        achieved = (moved * np.conj(vec.view(np.complex128)[:, 0])).real
+        self.xy, self.heading_rad = new_xy, heading
+        act = self.active
+        if act.all():
+            readings = self._cast(new_xy, vec)
+        else:
+            readings = self.sense()
+            rot_deg = np.where(act, rot_deg, np.nan)
+        return StepResult(readings, achieved, rot_deg, new_xy, heading)
+
+    @property
+    def heading_vec(self) -> np.ndarray:
+        """Unit heading vectors (N, 2): (cos h, sin h)."""
+        return self._heading_vec
+
+    def _cast(self, xy: np.ndarray, heading_vec: np.ndarray) -> np.ndarray:
+        radius = self.robot.radius_units if self.mode == "shared" else None
+        return cast_rays(xy, heading_vec, self.layout, self.walls, robot_radius=radius)
+
+
+def start_layout(arena: Arena, radius_units: float, clearance_units: float = 1.0) -> np.ndarray:
+    """Distinct non-overlapping start positions around the arena's start point, nearest first.
+
+    A hexagonal lattice of pitch ``2 * radius + clearance`` centred on the start point, kept
+    where a disc fits inside the outer wall at least `clearance` away from every wall.
+    """
+    pitch = 2 * radius_units + clearance_units
+    x0, y0, x1, y1 = arena.bounds
+    sx, sy = arena.start_xy
+    n = int(np.ceil(max(x1 - x0, y1 - y0) / pitch)) + 2
+    rows, cols = np.mgrid[-n : n + 1, -n : n + 1]
+    pts = np.stack(
+        [sx + (cols + 0.5 * (rows % 2)) * pitch, sy + rows * pitch * np.sqrt(3) / 2], axis=-1
+    ).reshape(-1, 2)
+    pts = pts[(pts[:, 0] > x0) & (pts[:, 0] < x1) & (pts[:, 1] > y0) & (pts[:, 1] < y1)]
+    pts = pts[arena.contains(pts)]
+    a, b = arena.walls[:, :2], arena.walls[:, 2:]
+    e = b - a
+    rel = pts[:, None, :] - a[None]
+    t = np.clip(np.einsum("mwk,wk->mw", rel, e) / np.einsum("wk,wk->w", e, e), 0, 1)
+    gap = np.linalg.norm(rel - t[..., None] * e[None], axis=-1).min(axis=1)
+    pts = pts[gap >= radius_units + clearance_units]
+    order = np.lexsort((pts[:, 0], pts[:, 1], np.hypot(pts[:, 0] - sx, pts[:, 1] - sy)))
+    start = np.array([[sx, sy]])
+    return np.concatenate([start, pts[order][1:]]) if len(pts) else start
