@@ -3,6 +3,11 @@
 ``--world``: the World alone (physics + sensors) for N = 1, 64, 1024 robots in isolated mode
 and 64 in shared mode, on one core. Robots are driven by commands that change every 50 steps
 (like a controller crossing a corridor), so they drive, turn and bang into walls.
+
+``--agent``: the agent core alone (controller, clustering, fitness, evaluation ends every
+T = 2000 steps) for K = 1, 64, 1024 robots of one fitness. The sense stream is recorded
+first from a World driven by robots of that fitness (up to 64 of them, tiled for more), so
+the clusterer sees realistic sensori-motor vectors.
 """
 
 from __future__ import annotations
@@ -14,7 +19,11 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from robot_agent.agent import AgentBatch, AgentConfig, robot_seed
+from swarm_protocol.messages import Sense
 from world_server.world import World
+
+FITNESS_NAMES = ("curiosity", "discovery", "displacement", "novelty")
 
 
 def bench_world(n: int, mode: str, *, steps: int, arena: str = "hard") -> float:
@@ -46,6 +55,53 @@ def world_rows(quick: bool) -> Iterator[dict]:
         yield {"bench": "world", "mode": mode, "n": n, "robot_steps_per_s": round(rate)}
 
 
+def record_senses(fitness: str, k: int, steps: int, arena: str = "hard") -> list[Sense]:
+    """`steps` senses for `k` robots of `fitness`, recorded from a World they drive."""
+    kr = min(k, 64)
+    cfg = AgentConfig(evaluations=10**6, steps=steps)
+    agent = AgentBatch(
+        list(range(kr)), [fitness] * kr, [robot_seed(1, r) for r in range(kr)], config=cfg
+    )
+    world = World(arena)
+    world.add_robots(kr)
+    readings, trans, rot, xy = world.sense(), np.zeros(kr), np.zeros(kr), world.xy.copy()
+    frames = []
+    for t in range(steps):
+        frames.append((readings, trans, rot, xy))
+        act, _ = agent.act(Sense(t, agent.robot_ids, readings, trans, rot, xy))
+        res = world.step(act.commands)
+        readings, trans, rot, xy = res.readings, res.translation_units, res.rotation_deg, res.xy
+    reps = -(-k // kr)
+    ids = tuple(range(k))
+    return [
+        Sense(t, ids, *(np.concatenate([a] * reps)[:k] for a in frame))
+        for t, frame in enumerate(frames)
+    ]
+
+
+def bench_agent(fitness: str, k: int, *, steps: int, evaluation_steps: int = 2000) -> float:
+    """Robot-steps/s of `AgentBatch.act` for `k` robots, evaluations of `evaluation_steps`."""
+    senses = record_senses(fitness, k, evaluation_steps)
+    agent = AgentBatch(
+        list(range(k)),
+        [fitness] * k,
+        [robot_seed(0, r) for r in range(k)],
+        config=AgentConfig(evaluations=10**6, steps=evaluation_steps),
+    )
+    start = time.perf_counter()
+    for t in range(steps):
+        agent.act(senses[t % evaluation_steps])
+    return k * steps / (time.perf_counter() - start)
+
+
+def agent_rows(quick: bool) -> Iterator[dict]:
+    for fitness in FITNESS_NAMES:
+        for k in (1, 64, 1024):
+            steps = 2100 if not quick else 210
+            rate = bench_agent(fitness, k, steps=steps, evaluation_steps=2000 if not quick else 200)
+            yield {"bench": "agent", "fitness": fitness, "n": k, "robot_steps_per_s": round(rate)}
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
@@ -54,16 +110,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--world", action="store_true", help="the World alone")
+    p.add_argument("--agent", action="store_true", help="the agent core alone")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--quick", action="store_true", help="10x fewer steps (a smoke test)")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    selected = [name for name in ("world",) if getattr(args, name)] or ["world"]
+    benches = {"world": world_rows, "agent": agent_rows}
+    selected = [name for name in benches if getattr(args, name)] or list(benches)
     rows = []
     for name in selected:
-        for row in {"world": world_rows}[name](args.quick):
+        for row in benches[name](args.quick):
             rows.append(row)
             if args.json:
                 print(json.dumps(row), flush=True)
@@ -73,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_table(rows: list[dict]) -> str:
-    keys = [k for k in rows[0] if k != "robot_steps_per_s"] + ["robot_steps_per_s"]
+    keys = list(dict.fromkeys(k for r in rows for k in r if k != "robot_steps_per_s"))
+    keys.append("robot_steps_per_s")
     cells = [
         [str(r.get(k, "")) if k != "robot_steps_per_s" else f"{r[k]:,}" for k in keys] for r in rows
     ]

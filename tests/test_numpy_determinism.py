@@ -41,3 +41,15 @@ def test_binary_result_does_not_depend_on_position_or_length(name):
     full = BINARY[name](a, b)
     for s in _slices():
         assert np.array_equal(BINARY[name](a[s].copy(), b[s].copy()), full[s])
+
+
+def test_row_dot_products_do_not_depend_on_rows_or_alignment():
+    base = np.random.default_rng(2).uniform(-1, 1, (4099, 10))
+    full = np.einsum("ij,ij->i", base, base)
+    for s in _slices():
+        rows = base[s]
+        raw = np.empty(rows.size + 1)  # an 8-byte-misaligned copy
+        view = raw[1:].reshape(rows.shape)
+        view[:] = rows
+        assert np.array_equal(np.einsum("ij,ij->i", view, view), full[s])
+        assert np.array_equal(np.einsum("ij,ij->i", rows.copy(), rows.copy()), full[s])

@@ -151,6 +151,7 @@ class World:
         poses = [self.start_pose(int(i)) for i in idx]
         xy = np.array([p[0] for p in poses])
         self.physics.place(idx, xy)
+        self.xy = self.xy.copy()  # a StepResult handed out earlier must not change
         self.xy[idx] = xy
         self._set_heading(idx, np.array([p[1] for p in poses]))
 
@@ -161,6 +162,8 @@ class World:
             self.heading_rad = np.concatenate([self.heading_rad, np.full(grow, np.nan)])
             self._heading_vec = np.vstack([self._heading_vec, np.full((grow, 2), np.nan)])
         h = np.remainder(heading_rad, _TWO_PI)
+        self.heading_rad = self.heading_rad.copy()
+        self._heading_vec = self._heading_vec.copy()
         self.heading_rad[idx] = h
         self._heading_vec[idx, 0] = np.cos(h)
         self._heading_vec[idx, 1] = np.sin(h)

@@ -184,3 +184,14 @@ def test_shared_robots_start_apart_and_block_each_other():
         res = duel.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
     assert res.xy[0, 0] < res.xy[1, 0]
     assert np.linalg.norm(res.xy[0] - res.xy[1]) >= 2 * R - SLOP - 1e-6
+
+
+def test_a_step_result_is_not_changed_by_a_later_reset():
+    world = World("hard", mode="isolated")
+    world.add_robots(2)
+    for _ in range(30):
+        res = world.step(np.array([[1.0, 5.0], [1.0, -5.0]]))
+    before = res.xy.copy(), res.heading_rad.copy()
+    world.reset([0])
+    assert np.array_equal(res.xy, before[0]) and np.array_equal(res.heading_rad, before[1])
+    assert np.array_equal(world.xy[0], world.arena.start_xy)

@@ -1,0 +1,288 @@
+"""The brains of K robots in one process, stepped together: sense in, act out.
+
+Per tick (`AgentBatch.act`), vectorised over the K robots:
+
+1. the previous tick is completed with the motion the world reports for it and handed to
+   each fitness group (``observe``);
+2. if the evaluation's T ticks are done, each robot's evaluation ends, one robot at a time:
+   ``score`` -> ``tell`` the ES -> the fitness ``concludes`` -> checkpointable state ->
+   ``ask`` the next genome -> ``begin``;
+3. the controllers map the readings to motor outputs; the sensori-motor vector is the
+   readings followed by the outputs mapped to [0, 1] (d = 10); the outputs become commands.
+
+Every robot has its own random streams, spawned from its own `SeedSequence`, so robot k
+evolves the same alone or batched with others. K = 1 is one robot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot_agent.controller import N_INPUTS, ControllerConfig, MLPController
+from robot_agent.evolution import EvolutionConfig, OnePlusOneES, Outcome
+from robot_agent.fitness import FITNESSES, Fitness, FitnessContext, TickView
+from robot_agent.fitness.curiosity import CuriosityConfig
+from robot_agent.fitness.discovery import DiscoveryConfig
+from robot_agent.fitness.displacement import DisplacementConfig
+from robot_agent.fitness.novelty import NoveltyConfig
+from swarm_protocol import codec
+from swarm_protocol.messages import Act, EvalReport, Sense
+from swarm_protocol.robot import RobotConfig
+
+SMS_DIM = N_INPUTS + 2
+_STATE_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class FitnessConfig:
+    """One table per fitness; ``max_clusters`` caps any robot's sms table."""
+
+    curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
+    discovery: DiscoveryConfig = field(default_factory=DiscoveryConfig)
+    displacement: DisplacementConfig = field(default_factory=DisplacementConfig)
+    novelty: NoveltyConfig = field(default_factory=NoveltyConfig)
+    max_clusters: int = 1024
+
+    def __post_init__(self) -> None:
+        if self.max_clusters < 1:
+            raise ValueError(f"max_clusters must be >= 1, got {self.max_clusters}")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """A robot's budget (``evaluations`` of ``steps`` ticks) and its on-board components."""
+
+    evaluations: int = 2000
+    steps: int = 2000
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    evolution: EvolutionConfig = field(default_factory=EvolutionConfig)
+    fitness: FitnessConfig = field(default_factory=FitnessConfig)
+
+    def __post_init__(self) -> None:
+        if self.evaluations < 1 or self.steps < 1:
+            raise ValueError("evaluations and steps must be >= 1")
+
+
+def robot_seed(seed: int, robot: int) -> np.random.SeedSequence:
+    """The seed of run / robot k: derived from (seed, k) only."""
+    return np.random.SeedSequence(entropy=seed, spawn_key=(robot,))
+
+
+@dataclass
+class _Group:
+    name: str
+    rows: np.ndarray  # batch rows of this group, in order
+    index: slice | np.ndarray  # how to take them from batch arrays
+    fitness: Fitness
+
+
+class AgentBatch:
+    """K robots' brains. ``robot_ids[i]`` runs fitness ``fitnesses[i]`` from ``seeds[i]``."""
+
+    def __init__(
+        self,
+        robot_ids: list[int],
+        fitnesses: list[str],
+        seeds: list[np.random.SeedSequence],
+        *,
+        config: AgentConfig | None = None,
+        robot: RobotConfig | None = None,
+    ) -> None:
+        if not (len(robot_ids) == len(fitnesses) == len(seeds)) or not robot_ids:
+            raise ValueError("need one fitness and one seed per robot id, and at least one robot")
+        unknown = sorted(set(fitnesses) - set(FITNESSES))
+        if unknown:
+            raise ValueError(f"unknown fitness {unknown}; known: {sorted(FITNESSES)}")
+        self.config = config or AgentConfig()
+        self.robot = robot or RobotConfig()
+        self.robot_ids = tuple(int(r) for r in robot_ids)
+        self.fitness_names = list(fitnesses)
+        self.k = len(robot_ids)
+        self.controller = MLPController(self.config.controller)
+        streams = [s.spawn(2) for s in seeds]
+        self.es = [
+            OnePlusOneES(
+                self.controller.n_weights, np.random.default_rng(es_seed), self.config.evolution
+            )
+            for es_seed, _ in streams
+        ]
+        aux = [np.random.default_rng(aux_seed) for _, aux_seed in streams]
+        self.groups = self._build_groups(aux)
+        self._group_of = np.zeros(self.k, dtype=np.int64)
+        self._row_in_group = np.zeros(self.k, dtype=np.int64)
+        for gi, g in enumerate(self.groups):
+            self._group_of[g.rows] = gi
+            self._row_in_group[g.rows] = np.arange(len(g.rows))
+        self.uses_position = np.array([FITNESSES[f][0].uses_position for f in fitnesses])
+        self.genomes = np.zeros((self.k, self.controller.n_weights))
+        self.evaluation = np.zeros(self.k, dtype=np.int64)
+        self.step = 0
+        self.done = np.zeros(self.k, dtype=bool)
+        self._pending: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._scale = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
+        self._sms = np.zeros((self.k, SMS_DIM))
+        for row in range(self.k):
+            self._start(row)
+        self._layers = self.controller.unpack(self.genomes)
+
+    def _build_groups(self, aux: list[np.random.Generator]) -> list[_Group]:
+        groups = []
+        for name in dict.fromkeys(self.fitness_names):
+            rows = np.flatnonzero(np.array(self.fitness_names) == name)
+            contiguous = rows[-1] - rows[0] + 1 == len(rows)
+            index = slice(int(rows[0]), int(rows[-1]) + 1) if contiguous else rows
+            cls, _ = FITNESSES[name]
+            ctx = FitnessContext(
+                self.robot,
+                self.config.steps,
+                SMS_DIM,
+                [aux[r] for r in rows],
+                self.config.fitness.max_clusters,
+            )
+            groups.append(
+                _Group(name, rows, index, cls(getattr(self.config.fitness, name), ctx, len(rows)))
+            )
+        return groups
+
+    # -- the per-tick interface ---------------------------------------------------------------
+    def act(self, sense: Sense) -> tuple[Act, list[EvalReport]]:
+        """Answer one `Sense` with one `Act`; returns the reports of evaluations that ended."""
+        if sense.robot_ids != self.robot_ids:
+            raise ValueError(
+                f"sense for robots {sense.robot_ids}, this batch hosts {self.robot_ids}"
+            )
+        reports: list[EvalReport] = []
+        if self._pending is not None:
+            readings, motors, sms = self._pending
+            tick = TickView(readings, motors, sms, sense.translation_units, sense.rotation_deg)
+            for g in self.groups:
+                g.fitness.observe(tick.rows(g.index))
+            self.step += 1
+            if self.step == self.config.steps:
+                reports = self._end_evaluations(sense)
+                self.step = 0
+        readings = np.ascontiguousarray(sense.readings, dtype=np.float64)
+        if self._layers is None:
+            self._layers = self.controller.unpack(self.genomes)
+        motors = self.controller.act(self._layers, readings)
+        sms = self._sms.copy()
+        sms[:, :N_INPUTS] = readings
+        np.multiply(motors, 0.5, out=sms[:, N_INPUTS:])
+        sms[:, N_INPUTS:] += 0.5
+        commands = motors * self._scale
+        if self.done.any():
+            commands[self.done] = 0.0
+        self._pending = (readings, motors, sms)
+        act = Act(
+            sense.tick,
+            self.robot_ids,
+            commands,
+            self.evaluation.copy(),
+            np.full(self.k, self.step, dtype=np.int64),
+            self.done.copy(),
+        )
+        return act, reports
+
+    # -- evaluations --------------------------------------------------------------------------
+    def _start(self, row: int) -> None:
+        """Ask the ES for robot `row`'s next genome and begin its evaluation."""
+        self.genomes[row] = self.es[row].ask()
+        self._layers = None
+        g = self.groups[self._group_of[row]]
+        g.fitness.begin(int(self._row_in_group[row]))
+
+    def _end_evaluations(self, sense: Sense) -> list[EvalReport]:
+        reports = []
+        for row in np.flatnonzero(~self.done):
+            reports.append(self._end_evaluation(int(row), sense))
+        return reports
+
+    def _end_evaluation(self, row: int, sense: Sense) -> EvalReport:
+        g = self.groups[self._group_of[row]]
+        r = int(self._row_in_group[row])
+        es = self.es[row]
+        end_xy = sense.xy[row] if (sense.xy is not None and self.uses_position[row]) else None
+        fitness = g.fitness.score(r, end_xy=end_xy)
+        fresh = es.fresh_pending
+        if not fresh:
+            es.rescore_parent(g.fitness.baseline(r, es.parent_fitness))
+        baseline = es.parent_fitness
+        told = es.tell(fitness)
+        g.fitness.conclude(
+            r, accepted=told.outcome is Outcome.ACCEPTED, fresh=fresh, restarted=told.restarted
+        )
+        sms_count = g.fitness.sms_count(r)
+        report = EvalReport(
+            robot_id=self.robot_ids[row],
+            evaluation=int(self.evaluation[row]),
+            tick=sense.tick,
+            fitness=float(fitness),
+            parent_fitness=float(baseline) if not fresh else math.nan,
+            sigma=told.sigma,
+            outcome=told.outcome.value,
+            restarted=told.restarted,
+            restarts=told.restarts,
+            sms_count=-1 if sms_count is None else int(sms_count),
+        )
+        self.evaluation[row] += 1
+        if self.evaluation[row] >= self.config.evaluations:
+            self.done[row] = True
+        else:
+            self._start(row)
+        return report
+
+    # -- checkpointing ------------------------------------------------------------------------
+    def get_state(self, row: int) -> bytes:
+        """Robot `row`'s whole state at an evaluation boundary, as bytes.
+
+        Valid when ``step == 0``: right after the `act` that ended an evaluation (or before
+        the first tick). A batch restored with `set_state` and handed the same `Sense` again
+        continues exactly as the original did.
+        """
+        if self.step != 0:
+            raise RuntimeError("checkpoint a robot only at an evaluation boundary (step 0)")
+        g = self.groups[self._group_of[row]]
+        r = int(self._row_in_group[row])
+        state: dict[str, Any] = {
+            "format": _STATE_FORMAT,
+            "robot_id": self.robot_ids[row],
+            "fitness_name": self.fitness_names[row],
+            "evaluation": int(self.evaluation[row]),
+            "done": bool(self.done[row]),
+            "genome": self.genomes[row].tobytes(),
+            "es": self.es[row].get_state(),
+            "fitness": g.fitness.get_state(r),
+            "aux_rng": g.fitness.context.rngs[r].bit_generator.state,
+        }
+        return codec.packb(state)
+
+    def set_state(self, row: int, data: bytes) -> None:
+        """Resume robot `row` from `get_state` bytes (at the start of its next evaluation)."""
+        state = codec.unpackb(data)
+        if state.get("format") != _STATE_FORMAT:
+            raise ValueError("not an agent checkpoint of this version")
+        if (
+            state["robot_id"] != self.robot_ids[row]
+            or state["fitness_name"] != self.fitness_names[row]
+        ):
+            raise ValueError(
+                f"checkpoint of robot {state['robot_id']} "
+                f"({state['fitness_name']}), not of robot {self.robot_ids[row]}"
+            )
+        g = self.groups[self._group_of[row]]
+        r = int(self._row_in_group[row])
+        self.es[row].set_state(state["es"])
+        g.fitness.set_state(r, state["fitness"])
+        g.fitness.context.rngs[r].bit_generator.state = state["aux_rng"]
+        self.evaluation[row] = state["evaluation"]
+        self.done[row] = state["done"]
+        self.genomes[row] = np.frombuffer(state["genome"], dtype=np.float64)
+        self._layers = None
+        if not self.done[row]:
+            g.fitness.begin(r)
+        self.step = 0
+        self._pending = None

@@ -1,0 +1,272 @@
+"""Sensori-motor states: online epsilon-means (the paper's Fig. 2) and k-means.
+
+Epsilon-means is leader clustering. For each sensori-motor vector ``x_t``: find the nearest
+centroid ``c_i``; if ``d(x_t, c_i) > epsilon`` then ``x_t`` becomes a new centroid with count 1,
+else ``n_i += 1``. Centroids never move. Distances are Euclidean; ties go to the older
+centroid; a point exactly at epsilon joins the cluster (a new one is made only past epsilon).
+
+`EpsilonMeans` runs this online, tick by tick, for K robots at once (what each robot does on
+board). `epsilon_means` is the end-of-evaluation form over a whole stream, vectorised over
+time; it gives exactly the same centroids and counts.
+
+Cap: a robot holds at most ``max_clusters`` centroids. Once full, a vector farther than
+epsilon from every centroid is counted in its nearest cluster, and the robot's ``overflow``
+counter goes up, so a saturated table is visible in the reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+Algorithm = Literal["epsilon", "kmeans"]
+
+
+@dataclass(frozen=True)
+class ClusteringConfig:
+    """``algorithm`` is the paper's epsilon-means or its k-means alternative (``k`` clusters)."""
+
+    algorithm: Algorithm = "epsilon"
+    max_clusters: int = 1024
+    k: int = 100
+    kmeans_iterations: int = 100
+
+    def __post_init__(self) -> None:
+        if self.max_clusters < 1:
+            raise ValueError(f"max_clusters must be >= 1, got {self.max_clusters}")
+        if self.k < 1:
+            raise ValueError(f"k must be >= 1, got {self.k}")
+
+
+def dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (n, d) arrays.
+
+    ``einsum("ij,ij->i")`` sums each row in an order that depends only on d (checked, for the
+    machine at hand, by tests/test_numpy_determinism.py), so a robot's numbers do not depend
+    on how many robots share the batch. Controllers and clusterers both rest on it.
+    """
+    return np.einsum("ij,ij->i", a, b)
+
+
+def norms(diff: np.ndarray) -> np.ndarray:
+    """Euclidean norms of the rows (..., d) of `diff`: the one distance formula of this module."""
+    flat = np.ascontiguousarray(diff).reshape(-1, diff.shape[-1])
+    return np.sqrt(dot_rows(flat, flat)).reshape(diff.shape[:-1])
+
+
+def distances(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
+    """Euclidean distances from points (..., d) to centroids (..., m, d): shape (..., m)."""
+    return norms(centroids - points[..., None, :])
+
+
+class EpsilonMeans:
+    """Online epsilon-means for K robots, each with its own epsilon and its own table.
+
+    Only centroids within epsilon of ``x_t`` matter: if there are none, ``x_t`` starts a new
+    cluster whichever centroid is nearest. Each (robot, centroid) pair keeps a lower bound on
+    their distance, lowered every tick by how far the robot's sensori-motor vector moved
+    (triangle inequality: ``d(x_t, c) >= d(x_{t-1}, c) - d(x_t, x_{t-1})``). Exact distances
+    are computed only where the bound is within epsilon (plus a margin for the float32 bounds'
+    rounding), with the float64 arithmetic of `epsilon_means`, so the result is exactly that
+    of the brute-force search, at a fraction of its cost for robots that move smoothly.
+    """
+
+    _MARGIN = 1e-5  # bounds are float32 (a filter only; exact distances are float64)
+
+    def __init__(
+        self, epsilon: np.ndarray | float, dim: int, *, n_robots: int, max_clusters: int = 1024
+    ) -> None:
+        self.epsilon = np.broadcast_to(np.asarray(epsilon, dtype=float), (n_robots,)).copy()
+        if np.any(self.epsilon <= 0):
+            raise ValueError("epsilon must be > 0")
+        self.dim = dim
+        self.max_clusters = max_clusters
+        cap = min(16, max_clusters)
+        self.centroids = np.zeros((n_robots, cap, dim))
+        self.counts = np.zeros((n_robots, cap), dtype=np.int64)
+        self.n = np.zeros(n_robots, dtype=np.int64)
+        self.overflow = np.zeros(n_robots, dtype=np.int64)
+        self._bound = np.full((n_robots, cap), np.inf, dtype=np.float32)  # inf: empty slot
+        self._last = np.zeros((n_robots, dim))
+        self._reach = (self.epsilon + self._MARGIN).astype(np.float32)
+        self._rows = np.arange(n_robots)
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.n)
+
+    def reset(self, row: int) -> None:
+        self.load(row, np.zeros((0, self.dim)), np.zeros(0, dtype=np.int64))
+
+    def load(self, row: int, centroids: np.ndarray, counts: np.ndarray) -> None:
+        """Start robot `row` from a table (the inherited sms of the discovery fitness)."""
+        p = len(counts)
+        if p > self.max_clusters:
+            raise ValueError(f"table of {p} clusters exceeds max_clusters={self.max_clusters}")
+        self._ensure(p)
+        self.centroids[row, :p] = centroids
+        self.counts[row] = 0
+        self.counts[row, :p] = counts
+        self.n[row] = p
+        self.overflow[row] = 0
+        self._bound[row] = np.inf
+        self._bound[row, :p] = 0.0  # unknown: compute at the next tick
+
+    def table(self, row: int) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of robot `row`'s centroids (p, d) and counts (p,)."""
+        p = int(self.n[row])
+        return self.centroids[row, :p].copy(), self.counts[row, :p].copy()
+
+    def observe(self, x: np.ndarray) -> None:
+        """Assign one sensori-motor vector per robot, x (K, d)."""
+        moved = x - self._last
+        self._last = x
+        if self.n.max() == 0:
+            self._create(self._rows, x)
+            return
+        m = int(self.n.max())
+        bound = self._bound[:, :m]  # inf in empty slots
+        bound -= norms(moved).astype(np.float32)[:, None]
+        flat = np.flatnonzero(bound <= self._reach[:, None])
+        nearest = np.full(self.n_robots, -1)
+        if len(flat):
+            rows = flat // m
+            cols = flat - rows * m
+            cap = self._bound.shape[1]
+            dist = norms(self.centroids.reshape(-1, self.dim)[rows * cap + cols] - x[rows])
+            bound[rows, cols] = dist
+            inside = dist <= self.epsilon[rows]
+            if inside.any():
+                r, c, d = rows[inside], cols[inside], dist[inside]
+                # nearest per robot, the older centroid on ties: sort by (robot, d, index)
+                order = np.lexsort((c, d, r))
+                r, c = r[order], c[order]
+                first = np.ones(len(r), dtype=bool)
+                first[1:] = r[1:] != r[:-1]
+                nearest[r[first]] = c[first]
+        join = nearest >= 0
+        if join.all():
+            self.counts[self._rows, nearest] += 1
+            return
+        self.counts[self._rows[join], nearest[join]] += 1
+        lonely = np.flatnonzero(~join)
+        full = self.n[lonely] >= self.max_clusters
+        if full.any():  # counted in the nearest of all centroids, however far
+            for row in lonely[full]:
+                p = int(self.n[row])
+                j = int(distances(x[row], self.centroids[row, :p]).argmin())
+                self.counts[row, j] += 1
+                self.overflow[row] += 1
+        self._create(lonely[~full], x[lonely[~full]])
+
+    def _create(self, rows: np.ndarray, x: np.ndarray) -> None:
+        if len(rows) == 0:
+            return
+        slots = self.n[rows]
+        self._ensure(int(slots.max()) + 1)
+        self.centroids[rows, slots] = x
+        self.counts[rows, slots] = 1
+        self._bound[rows, slots] = 0.0
+        self.n[rows] += 1
+
+    def _ensure(self, size: int) -> None:
+        cap = self.centroids.shape[1]
+        if size <= cap:
+            return
+        new = min(self.max_clusters, max(size, 2 * cap))
+        grow = new - cap
+        k = self.n_robots
+        self.centroids = np.concatenate([self.centroids, np.zeros((k, grow, self.dim))], 1)
+        self.counts = np.concatenate([self.counts, np.zeros((k, grow), dtype=np.int64)], 1)
+        self._bound = np.concatenate([self._bound, np.full((k, grow), np.inf, dtype=np.float32)], 1)
+
+
+def epsilon_means(
+    stream: np.ndarray,
+    epsilon: float,
+    *,
+    centroids: np.ndarray | None = None,
+    counts: np.ndarray | None = None,
+    max_clusters: int = 1024,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Epsilon-means over a whole stream (T, d), from an optional initial table.
+
+    Vectorised over time: the distances of all remaining points to the current centroids are
+    kept; the first point farther than epsilon from all of them becomes the next centroid,
+    every point before it has its final nearest centroid, and only the distances to the new
+    centroid are computed for the rest. Returns (centroids, counts, overflow), identical to
+    feeding the stream to `EpsilonMeans` one vector at a time.
+    """
+    x = np.asarray(stream, dtype=float)
+    d = x.shape[1]
+    cents = [] if centroids is None else list(np.asarray(centroids, dtype=float))
+    cnt = [] if counts is None else [int(c) for c in counts]
+    t_len = len(x)
+    best = np.full(t_len, np.inf)
+    arg = np.zeros(t_len, dtype=np.int64)
+    if cents:
+        dist = distances(x, np.broadcast_to(np.array(cents), (t_len, len(cents), d)))
+        arg = dist.argmin(axis=1)
+        best = dist[np.arange(t_len), arg]
+    assigned = np.zeros(t_len, dtype=np.int64) - 1
+    overflow = 0
+    start = 0
+    while start < t_len:
+        far = np.flatnonzero(best[start:] > epsilon)
+        stop = t_len if len(far) == 0 else start + int(far[0])
+        for j in arg[start:stop]:
+            cnt[j] += 1
+        assigned[start:stop] = arg[start:stop]
+        if stop == t_len:
+            break
+        if len(cents) >= max_clusters:
+            cnt[arg[stop]] += 1  # full: counted in the nearest, as EpsilonMeans does
+            overflow += 1
+            start = stop + 1
+            continue
+        cents.append(x[stop].copy())
+        cnt.append(1)
+        new = len(cents) - 1
+        rest = x[stop + 1 :]
+        dn = distances(rest, np.broadcast_to(x[stop], (len(rest), 1, d)))[:, 0]
+        closer = dn < best[stop + 1 :]
+        arg[stop + 1 :][closer] = new
+        best[stop + 1 :][closer] = dn[closer]
+        start = stop + 1
+    out_c = np.array(cents).reshape(-1, d)
+    return out_c, np.array(cnt, dtype=np.int64), overflow
+
+
+class KMeans:
+    """The paper's k-means alternative (its Fig. 2, left), run on an evaluation's stream.
+
+    ``C`` starts as k random points of the stream (without replacement, from the robot's RNG);
+    then points are assigned to their nearest centroid and centroids moved to the mean of
+    their points, until the assignment no longer changes (or ``iterations`` rounds). The
+    cluster sizes are the visit counts. Fewer distinct points than k give fewer clusters.
+    """
+
+    def __init__(self, k: int, *, iterations: int = 100) -> None:
+        self.k = k
+        self.iterations = iterations
+
+    def fit(self, stream: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(stream, dtype=float)
+        uniq = np.unique(x, axis=0)
+        k = min(self.k, len(uniq))
+        cents = uniq[np.sort(rng.choice(len(uniq), size=k, replace=False))]
+        assign = np.full(len(x), -1)
+        for _ in range(self.iterations):
+            new = distances(x, np.broadcast_to(cents, (len(x), k, x.shape[1]))).argmin(axis=1)
+            if np.array_equal(new, assign):
+                break
+            assign = new
+            sums = np.zeros_like(cents)
+            np.add.at(sums, assign, x)
+            sizes = np.bincount(assign, minlength=k)
+            keep = sizes > 0
+            cents[keep] = sums[keep] / sizes[keep, None]
+        sizes = np.bincount(assign, minlength=k)
+        return cents[sizes > 0], sizes[sizes > 0].astype(np.int64)

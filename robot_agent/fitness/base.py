@@ -1,0 +1,94 @@
+"""The contract every fitness fulfils, for a group of robots of one batch.
+
+A fitness is vectorised over the robots of its group: `observe` is called every tick with
+arrays for all of them (so it must be numpy over the group, not a Python loop), while the
+per-evaluation calls (`begin`, `score`, `baseline`, `conclude`) take one robot's row.
+
+Timing: tick t's `TickView` holds the readings the robot acted on at t, its motor outputs,
+its sensori-motor vector, and the translation and rotation the world reports it achieved
+during t. An evaluation of T ticks is observed T times, then scored.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from swarm_protocol.robot import RobotConfig
+
+
+@dataclass(frozen=True)
+class TickView:
+    readings: np.ndarray  # (n, 8) IR readings in [0, 1] the controller acted on
+    motors: np.ndarray  # (n, 2) controller outputs in [-1, 1] (translation, rotation)
+    sms: np.ndarray  # (n, d) the sensori-motor vector: readings, then motors in [0, 1]
+    translation_units: np.ndarray  # (n,) translation achieved (after contacts)
+    rotation_deg: np.ndarray  # (n,) rotation achieved
+
+    def rows(self, sl: slice | np.ndarray) -> TickView:
+        return TickView(
+            self.readings[sl],
+            self.motors[sl],
+            self.sms[sl],
+            self.translation_units[sl],
+            self.rotation_deg[sl],
+        )
+
+
+@dataclass(frozen=True)
+class FitnessContext:
+    """What a fitness may know about its robots: their bodies, budget, and random streams."""
+
+    robot: RobotConfig
+    steps: int  # T, ticks per evaluation
+    sms_dim: int
+    rngs: list[np.random.Generator]  # one per robot of the group (not the ES's stream)
+    max_clusters: int = 1024
+
+
+class Fitness(ABC):
+    """One fitness for a group of ``n`` robots."""
+
+    name: ClassVar[str]
+    #: This fitness needs the world to send the robot its own position (only novelty does).
+    uses_position: ClassVar[bool] = False
+
+    def __init__(self, config: Any, context: FitnessContext, n: int) -> None:
+        self.config = config
+        self.context = context
+        self.n = n
+
+    def begin(self, row: int) -> None:
+        """An evaluation of robot `row` starts (nothing to do by default)."""
+        return None
+
+    @abstractmethod
+    def observe(self, tick: TickView) -> None:
+        """One tick for every robot of the group (arrays of length n)."""
+
+    @abstractmethod
+    def score(self, row: int, *, end_xy: np.ndarray | None) -> float:
+        """The fitness of robot `row`'s evaluation that just ended (end_xy: its end point)."""
+
+    def baseline(self, row: int, parent_fitness: float) -> float:
+        """What the offspring must beat: by default the parent's stored fitness."""
+        return parent_fitness
+
+    def conclude(self, row: int, *, accepted: bool, fresh: bool, restarted: bool) -> None:
+        """The ES decided: the offspring was `accepted` (or was a `fresh` genome), and the
+        ES `restarted` (its next genome is fresh). Nothing to do by default."""
+        return None
+
+    def sms_count(self, row: int) -> int | None:
+        """Sensori-motor states of the last evaluation, for fitnesses that cluster."""
+        return None
+
+    def get_state(self, row: int) -> dict[str, Any]:
+        return {}
+
+    def set_state(self, row: int, state: dict[str, Any]) -> None:
+        """Restore what `get_state` returned (nothing, by default)."""
+        return None

@@ -1,0 +1,65 @@
+"""The messages of the wire contract, as frozen typed objects.
+
+The agent core takes a `Sense` and returns an `Act`, whether Zenoh or the in-process runner
+delivers them. Units (see `swarm_protocol.robot`): lengths in maze units, y axis down, angles
+in degrees, a positive rotation turning clockwise on screen.
+
+Per tick, for the K robots one agent process hosts (in ``robot_ids`` order):
+
+- `Sense` (world -> agent): ``readings`` (K, 8) IR readings in [0, 1], rays in the order of
+  `world_server.sensors` (left, front-left, front x2, front-right, right, back x2), 1 =
+  nothing in range; ``translation_units`` and ``rotation_deg`` (K,) achieved by the previous
+  step (after contacts; zero at a robot's first tick); ``xy`` (K, 2) the robot's position after
+  the previous step, sent only to robots whose fitness needs it (novelty), NaN for the others.
+- `Act` (agent -> world): ``commands`` (K, 2) = translation (units/step) and rotation
+  (degrees/step); ``evaluation`` and ``step`` (K,) say which evaluation and which of its T
+  steps the command belongs to (the world ends an evaluation after applying step T-1);
+  ``done`` (K,) marks robots that finished their budget (their command is zero).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_protocol import PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class Sense:
+    tick: int
+    robot_ids: tuple[int, ...]
+    readings: np.ndarray
+    translation_units: np.ndarray
+    rotation_deg: np.ndarray
+    xy: np.ndarray | None = None
+    version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class Act:
+    tick: int
+    robot_ids: tuple[int, ...]
+    commands: np.ndarray
+    evaluation: np.ndarray
+    step: np.ndarray
+    done: np.ndarray
+    version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """agent -> observer, at the end of each evaluation of one robot."""
+
+    robot_id: int
+    evaluation: int
+    tick: int
+    fitness: float
+    parent_fitness: float  # what the offspring had to beat
+    sigma: float  # the ES step size after the update
+    outcome: str  # "first", "accepted" or "rejected"
+    restarted: bool
+    restarts: int
+    sms_count: int  # -1 for fitnesses that do not cluster
+    version: int = PROTOCOL_VERSION

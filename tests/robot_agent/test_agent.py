@@ -1,0 +1,145 @@
+"""The agent batch: same seed same history, batching-invariance, checkpoints, budgets."""
+
+import numpy as np
+import pytest
+
+from robot_agent.agent import AgentBatch, AgentConfig, robot_seed
+from swarm_protocol.messages import Sense
+from world_server.world import World
+
+FITS = ["curiosity", "discovery", "displacement", "novelty"]
+
+
+def run(
+    robot_ids,
+    fitnesses,
+    seed=0,
+    *,
+    evaluations=4,
+    steps=120,
+    arena="hard",
+    stop_after=None,
+    agent=None,
+    world=None,
+    start_tick=0,
+):
+    """Drive a batch with an isolated World under protocol paper; returns reports, agent."""
+    cfg = AgentConfig(evaluations=evaluations, steps=steps)
+    agent = agent or AgentBatch(
+        robot_ids, fitnesses, [robot_seed(seed, r) for r in robot_ids], config=cfg
+    )
+    if world is None:
+        world = World(arena)
+        world.add_robots(len(robot_ids))
+    k = len(robot_ids)
+    sense = Sense(
+        start_tick, agent.robot_ids, world.sense(), np.zeros(k), np.zeros(k), world.xy.copy()
+    )
+    reports = []
+    tick = start_tick
+    while True:
+        act, reps = agent.act(sense)
+        reports += reps
+        if stop_after is not None and any(r.evaluation == stop_after for r in reps):
+            return reports, agent, world, sense
+        if act.done.all():
+            return reports, agent, world, sense
+        res = world.step(act.commands)
+        tick += 1
+        xy = res.xy.copy()
+        ends = act.step == steps - 1
+        readings = res.readings
+        if ends.any():
+            world.reset(np.flatnonzero(ends))
+            readings = world.sense()
+        sense = Sense(tick, agent.robot_ids, readings, res.translation_units, res.rotation_deg, xy)
+
+
+def key(reports):
+    return [(r.robot_id, r.evaluation, r.fitness, r.sigma, r.outcome, r.sms_count) for r in reports]
+
+
+def test_same_seed_same_history_other_seed_other_history():
+    a, _, _, _ = run([0, 1], ["curiosity", "displacement"], seed=1)
+    b, _, _, _ = run([0, 1], ["curiosity", "displacement"], seed=1)
+    c, _, _, _ = run([0, 1], ["curiosity", "displacement"], seed=2)
+    assert key(a) == key(b)
+    assert key(a) != key(c)
+    assert len(a) == 8 and [r.evaluation for r in a if r.robot_id == 0] == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("fitness", FITS)
+def test_a_robot_evolves_the_same_alone_or_in_a_batch(fitness):
+    batch_fits = FITS * 2
+    together, _, _, _ = run(list(range(8)), batch_fits, seed=4, evaluations=3)
+    k = batch_fits.index(fitness)
+    alone, _, _, _ = run([k], [fitness], seed=4, evaluations=3)
+    assert key([r for r in together if r.robot_id == k]) == key(alone)
+
+
+def test_resumed_from_a_checkpoint_a_robot_repeats_its_future_exactly():
+    ids = [0, 1, 2, 3]
+    full, _, _, _ = run(ids, FITS, seed=7, evaluations=20, steps=60)
+    head, agent, world, sense = run(ids, FITS, seed=7, evaluations=20, steps=60, stop_after=7)
+    states = [agent.get_state(row) for row in range(4)]
+    fresh = AgentBatch(
+        ids, FITS, [robot_seed(123, r) for r in ids], config=AgentConfig(evaluations=20, steps=60)
+    )
+    for row, state in enumerate(states):
+        fresh.set_state(row, state)
+    tail, _, _, _ = _continue(fresh, world, sense, 60)
+    assert key(head) + key(tail) == key(full)
+    assert {r.evaluation for r in tail} == set(range(8, 20))
+
+
+def _continue(agent, world, sense, steps):
+    """Hand the restored agent the very sense that ended evaluation 7, then carry on."""
+    reports = []
+    tick = sense.tick
+    while True:
+        act, reps = agent.act(sense)
+        reports += reps
+        if act.done.all():
+            return reports, agent, world, sense
+        res = world.step(act.commands)
+        tick += 1
+        readings = res.readings
+        ends = act.step == steps - 1
+        if ends.any():
+            world.reset(np.flatnonzero(ends))
+            readings = world.sense()
+        sense = Sense(
+            tick, agent.robot_ids, readings, res.translation_units, res.rotation_deg, res.xy.copy()
+        )
+
+
+def test_checkpoint_of_another_robot_is_refused():
+    a = AgentBatch([0], ["curiosity"], [robot_seed(0, 0)])
+    b = AgentBatch([1], ["curiosity"], [robot_seed(0, 1)])
+    with pytest.raises(ValueError, match="checkpoint of robot 0"):
+        b.set_state(0, a.get_state(0))
+
+
+def test_commands_stay_within_the_robot_limits_and_stop_when_done():
+    agent = AgentBatch(
+        [0, 1],
+        ["displacement", "curiosity"],
+        [robot_seed(0, 0), robot_seed(0, 1)],
+        config=AgentConfig(evaluations=1, steps=5),
+    )
+    rng = np.random.default_rng(0)
+    for tick in range(7):
+        act, reports = agent.act(Sense(tick, (0, 1), rng.random((2, 8)), np.zeros(2), np.zeros(2)))
+        assert np.all(np.abs(act.commands[:, 0]) <= 1.0)
+        assert np.all(np.abs(act.commands[:, 1]) <= 20.0)
+        if tick == 5:
+            assert len(reports) == 2 and act.done.all()
+            assert np.all(act.commands == 0)
+
+
+def test_unknown_fitness_and_mismatched_sense_are_errors():
+    with pytest.raises(ValueError, match="unknown fitness"):
+        AgentBatch([0], ["boredom"], [robot_seed(0, 0)])
+    agent = AgentBatch([0], ["curiosity"], [robot_seed(0, 0)])
+    with pytest.raises(ValueError, match="hosts"):
+        agent.act(Sense(0, (5,), np.ones((1, 8)), np.zeros(1), np.zeros(1)))
