@@ -5,15 +5,23 @@ from __future__ import annotations
 import argparse
 import sys
 
-from experiments import bench
+from experiments import bench, replicate
+from swarm_protocol.errors import SwarmError
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench.add_parser(sub)
+    replicate.add_parser(sub)
     args = parser.parse_args(argv)
-    return int(args.run(args) or 0)
+    try:
+        return int(args.run(args) or 0)
+    except SwarmError as exc:  # bad config, arena or directory: a clear message, no trace
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

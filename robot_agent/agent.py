@@ -22,9 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from robot_agent.clustering import EpsilonMeans
 from robot_agent.controller import N_INPUTS, ControllerConfig, MLPController
 from robot_agent.evolution import EvolutionConfig, OnePlusOneES, Outcome
 from robot_agent.fitness import FITNESSES, Fitness, FitnessContext, TickView
+from robot_agent.fitness.base import ClusterView
 from robot_agent.fitness.curiosity import CuriosityConfig
 from robot_agent.fitness.discovery import DiscoveryConfig
 from robot_agent.fitness.displacement import DisplacementConfig
@@ -112,6 +114,7 @@ class AgentBatch:
         ]
         aux = [np.random.default_rng(aux_seed) for _, aux_seed in streams]
         self.groups = self._build_groups(aux)
+        self._cluster_rows, self.clusters = self._build_clusterer()
         self._group_of = np.zeros(self.k, dtype=np.int64)
         self._row_in_group = np.zeros(self.k, dtype=np.int64)
         for gi, g in enumerate(self.groups):
@@ -126,7 +129,7 @@ class AgentBatch:
         self._scale = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
         self._sms = np.zeros((self.k, SMS_DIM))
         for row in range(self.k):
-            self._start(row)
+            self._start(row)  # after the clusterer exists: discovery loads its table
         self._layers = self.controller.unpack(self.genomes)
 
     def _build_groups(self, aux: list[np.random.Generator]) -> list[_Group]:
@@ -148,6 +151,29 @@ class AgentBatch:
             )
         return groups
 
+    def _build_clusterer(self) -> tuple[slice | np.ndarray | None, EpsilonMeans | None]:
+        """One epsilon-means for every robot whose fitness clusters online."""
+        rows, eps, owners = [], [], []
+        for g in self.groups:
+            e = g.fitness.clustering_epsilon()
+            if e is not None:
+                rows.extend(g.rows.tolist())
+                eps.extend([e] * len(g.rows))
+                owners.append(g)
+        if not rows:
+            return None, None
+        order = np.argsort(rows, kind="stable")
+        rows_arr, eps_arr = np.array(rows)[order], np.array(eps)[order]
+        clusters = EpsilonMeans(
+            eps_arr, SMS_DIM, n_robots=len(rows_arr), max_clusters=self.config.fitness.max_clusters
+        )
+        position = {int(r): i for i, r in enumerate(rows_arr)}
+        for g in owners:
+            g.fitness.clusters = ClusterView(clusters, np.array([position[int(r)] for r in g.rows]))
+        contiguous = rows_arr[-1] - rows_arr[0] + 1 == len(rows_arr)
+        index = slice(int(rows_arr[0]), int(rows_arr[-1]) + 1) if contiguous else rows_arr
+        return index, clusters
+
     # -- the per-tick interface ---------------------------------------------------------------
     def act(self, sense: Sense) -> tuple[Act, list[EvalReport]]:
         """Answer one `Sense` with one `Act`; returns the reports of evaluations that ended."""
@@ -159,6 +185,8 @@ class AgentBatch:
         if self._pending is not None:
             readings, motors, sms = self._pending
             tick = TickView(readings, motors, sms, sense.translation_units, sense.rotation_deg)
+            if self.clusters is not None:
+                self.clusters.observe(sms[self._cluster_rows])
             for g in self.groups:
                 g.fitness.observe(tick.rows(g.index))
             self.step += 1

@@ -36,31 +36,39 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
 
 
-def build(cls: type[T], data: Mapping[str, Any] | None, *, where: str) -> T:
+def build(
+    cls: type[T], data: Mapping[str, Any] | None, *, where: str, table: tuple[str, ...] = ()
+) -> T:
     """Build the frozen dataclass `cls` from the mapping `data` (a TOML table).
 
-    `where` names the table in error messages, e.g. ``"my.toml [evolution]"``.
+    `where` names the source (a file) and `table` the path of the table, so errors read like
+    ``my.toml [evolution]: unknown key(s) 'sigmaa'; valid ones are ...``.
     """
+    here = f"{where} [{'.'.join(table)}]" if table else where
     data = {} if data is None else data
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+        raise ConfigError(f"{here}: expected a table, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
+        kind = "key(s)" if table else "table(s)"
         raise ConfigError(
-            f"{where}: unknown key(s) {', '.join(repr(k) for k in unknown)}; "
-            f"valid keys are {', '.join(sorted(fields))}"
+            f"{here}: unknown {kind} {', '.join(repr(k) for k in unknown)}; "
+            f"valid ones are {', '.join(sorted(fields))}"
         )
     hints = typing.get_type_hints(cls)
-    kwargs = {
-        name: _coerce(hints[name], value, where=f"{where}.{name}") for name, value in data.items()
-    }
+    kwargs = {}
+    for name, value in data.items():
+        if dataclasses.is_dataclass(hints[name]):
+            kwargs[name] = build(hints[name], value, where=where, table=(*table, name))
+        else:
+            kwargs[name] = _coerce(hints[name], value, key=f"{here} {name}")
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{here}: {exc}") from None
 
 
 def to_dict(obj: Any) -> dict[str, Any]:
@@ -79,41 +87,60 @@ def to_dict(obj: Any) -> dict[str, Any]:
     return out
 
 
-def _coerce(hint: Any, value: Any, *, where: str) -> Any:
+def _coerce(hint: Any, value: Any, *, key: str) -> Any:
     origin = typing.get_origin(hint)
-    if dataclasses.is_dataclass(hint):
-        return build(hint, value, where=where)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None:
             return None
-        return _coerce(args[0], value, where=where)
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(args[0], value, key=key)
     if origin is typing.Literal:
         choices = typing.get_args(hint)
         if value not in choices:
-            raise ConfigError(f"{where}: expected one of {list(choices)}, got {value!r}")
+            raise ConfigError(f"{key}: expected one of {list(choices)}, got {value!r}")
         return value
     if origin is tuple:
         (item, *_rest) = typing.get_args(hint)
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        return tuple(_coerce(item, v, where=f"{where}[{i}]") for i, v in enumerate(value))
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        return tuple(_coerce(item, v, key=f"{key}[{i}]") for i, v in enumerate(value))
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
         if not math.isfinite(value):
-            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
         return value
-    raise ConfigError(f"{where}: unsupported config type {hint!r}")  # a bug in a Config class
+    raise ConfigError(f"{key}: unsupported config type {hint!r}")  # a bug in a Config class
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """A run's budget and protocol, shared by every process of a run.
+
+    ``protocol = "paper"``: every evaluation starts from the arena's start pose ("All robots
+    start from the same point", the paper's section 4). ``"embodied"``: no reset, the next
+    controller starts where the last one stopped (true on-board evolution).
+    """
+
+    seed: int = 0
+    evaluations: int = 2000
+    steps: int = 2000
+    protocol: typing.Literal["paper", "embodied"] = "paper"
+
+    def __post_init__(self) -> None:
+        if self.evaluations < 1 or self.steps < 1:
+            raise ValueError("evaluations and steps must be >= 1")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")

@@ -24,7 +24,7 @@ resolves a push into a flat wall, not a push across an acute corner or a robot s
 between a wall and another robot. Measured over 120,000 full-speed robot-steps per setting in
 both mazes, worst wall overlap after 1, 2, 3 corrections: 0.49, 0.066, 0.025 units (isolated);
 in a shared arena 0.49 and 0.038 units after 2 and 3, and robots overlapping each other by
-0.82 and 0.31. Hence the default of 3. Every robot
+0.82 and 0.31. Hence the defaults: 2 settle steps in isolated mode, 3 in a shared arena. Every robot
 gets the same number of steps, so no robot's motion depends on another's contacts.
 Friction and elasticity are zero and the moment of inertia infinite: contacts never rotate
 a robot, they only stop or slide it.
@@ -56,7 +56,8 @@ class PhysicsConfig:
 
     collision_slop_units: float = 0.01
     solver_iterations: int = 10
-    settle_steps: int = 3
+    settle_steps_isolated: int = 2
+    settle_steps_shared: int = 3
 
     def __post_init__(self) -> None:
         if not 0 < self.collision_slop_units < 1:
@@ -65,8 +66,8 @@ class PhysicsConfig:
             )
         if self.solver_iterations < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
-        if self.settle_steps < 1:
-            raise ValueError(f"settle_steps must be >= 1, got {self.settle_steps}")
+        if min(self.settle_steps_isolated, self.settle_steps_shared) < 1:
+            raise ValueError("settle steps must be >= 1")
 
 
 class Physics:
@@ -97,6 +98,11 @@ class Physics:
         self.space.collision_slop = self.config.collision_slop_units
         self.space.collision_bias = 0.0  # correct the whole overlap in the settle step
         self.space.damping = 0.0  # velocities end every pymunk step at rest: see `step`
+        self._settle_steps = (
+            self.config.settle_steps_isolated
+            if mode == "isolated"
+            else self.config.settle_steps_shared
+        )
         self._hash_cells = 0
         self._segments: list[pymunk.Segment] = []
         self._copies: list[bool] = []  # copy index -> in use
@@ -171,7 +177,7 @@ class Physics:
         vel = self._vel.reshape(-1, 2)
         vel[:n] = velocity if self._identity else velocity[self._order]
         self._set_velocities()
-        for _ in range(1 + self.config.settle_steps):
+        for _ in range(1 + self._settle_steps):
             self.space.step(1.0)
         return self.positions()
 

@@ -155,6 +155,17 @@ class World:
         self.xy[idx] = xy
         self._set_heading(idx, np.array([p[1] for p in poses]))
 
+    def place(
+        self, indices: np.ndarray | list[int], xy: np.ndarray, heading_rad: np.ndarray
+    ) -> None:
+        """Put robots at given poses, at rest (resuming an embodied run)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        self.physics.place(idx, xy)
+        self.xy = self.xy.copy()
+        self.xy[idx] = xy
+        self._set_heading(idx, np.asarray(heading_rad, dtype=float))
+
     def _set_heading(self, idx: int | np.ndarray, heading_rad: float | np.ndarray) -> None:
         n = self.capacity
         if len(self.heading_rad) < n:

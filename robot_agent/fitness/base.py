@@ -38,6 +38,28 @@ class TickView:
         )
 
 
+class ClusterView:
+    """A fitness group's rows of the batch's shared epsilon-means clusterer.
+
+    The batch feeds every clustering robot's sensori-motor vector to one `EpsilonMeans` each
+    tick (one set of numpy calls for curiosity and discovery together); a fitness only loads,
+    resets and reads its own robots' tables.
+    """
+
+    def __init__(self, clusters: Any, rows: np.ndarray) -> None:
+        self.clusters = clusters
+        self.rows = rows  # group row -> clusterer row
+
+    def reset(self, row: int) -> None:
+        self.clusters.reset(int(self.rows[row]))
+
+    def load(self, row: int, centroids: np.ndarray, counts: np.ndarray) -> None:
+        self.clusters.load(int(self.rows[row]), centroids, counts)
+
+    def table(self, row: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.clusters.table(int(self.rows[row]))
+
+
 @dataclass(frozen=True)
 class FitnessContext:
     """What a fitness may know about its robots: their bodies, budget, and random streams."""
@@ -60,6 +82,16 @@ class Fitness(ABC):
         self.config = config
         self.context = context
         self.n = n
+
+    def clustering_epsilon(self) -> float | None:
+        """The epsilon of the online sms clusterer this fitness needs, or None.
+
+        A fitness that returns an epsilon gets `clusters` (a `ClusterView`) attached before
+        its first evaluation; the batch observes every tick's sms vector for it.
+        """
+        return None
+
+    clusters: ClusterView
 
     def begin(self, row: int) -> None:
         """An evaluation of robot `row` starts (nothing to do by default)."""

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from robot_agent.clustering import EpsilonMeans, KMeans
+from robot_agent.clustering import KMeans
 from robot_agent.entropy import entropy
 from robot_agent.fitness.base import Fitness, FitnessContext, TickView
 
@@ -42,11 +42,10 @@ class CuriosityFitness(Fitness):
             self.kmeans = KMeans(config.k, iterations=config.kmeans_iterations)
             self._stream = np.zeros((n, context.steps, context.sms_dim))
             self._t = np.zeros(n, dtype=np.int64)
-        else:
-            self.clusters = EpsilonMeans(
-                config.epsilon, context.sms_dim, n_robots=n, max_clusters=context.max_clusters
-            )
         self._sms_count = [0] * n
+
+    def clustering_epsilon(self) -> float | None:
+        return None if self._kmeans else self.config.epsilon
 
     def begin(self, row: int) -> None:
         if self._kmeans:
@@ -55,12 +54,10 @@ class CuriosityFitness(Fitness):
             self.clusters.reset(row)
 
     def observe(self, tick: TickView) -> None:
-        if self._kmeans:
+        if self._kmeans:  # epsilon-means is fed by the batch's shared clusterer
             t = self._t
             self._stream[np.arange(self.n), np.minimum(t, self.context.steps - 1)] = tick.sms
             self._t += 1
-        else:
-            self.clusters.observe(tick.sms)
 
     def score(self, row: int, *, end_xy: np.ndarray | None) -> float:
         if self._kmeans:

@@ -28,7 +28,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from robot_agent.clustering import EpsilonMeans
 from robot_agent.fitness.base import Fitness, FitnessContext, TickView
 from robot_agent.sms_table import SmsTable
 
@@ -53,12 +52,12 @@ class DiscoveryFitness(Fitness):
 
     def __init__(self, config: DiscoveryConfig, context: FitnessContext, n: int) -> None:
         super().__init__(config, context, n)
-        self.clusters = EpsilonMeans(
-            config.epsilon, context.sms_dim, n_robots=n, max_clusters=context.max_clusters
-        )
         self.tables = [SmsTable(config.epsilon, context.sms_dim) for _ in range(n)]
         self._start_entropy = [0.0] * n
         self._sms_count = [0] * n
+
+    def clustering_epsilon(self) -> float | None:
+        return self.config.epsilon
 
     def begin(self, row: int) -> None:
         table = self.tables[row]
@@ -66,7 +65,7 @@ class DiscoveryFitness(Fitness):
         self._start_entropy[row] = table.entropy()
 
     def observe(self, tick: TickView) -> None:
-        self.clusters.observe(tick.sms)
+        pass  # the batch's shared clusterer updates this robot's table every tick
 
     def score(self, row: int, *, end_xy: np.ndarray | None) -> float:
         cents, counts = self.clusters.table(row)

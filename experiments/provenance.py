@@ -1,0 +1,68 @@
+"""What a run directory records about how it was made: versions, commit, command, seeds."""
+
+from __future__ import annotations
+
+import datetime as dt
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+PACKAGES = (
+    "curiosity-swarm",
+    "numpy",
+    "pymunk",
+    "eclipse-zenoh",
+    "msgpack",
+    "rerun-sdk",
+    "scipy",
+    "matplotlib",
+)
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_commit() -> str:
+    """The commit of the source tree (with ``-dirty`` if it has changes), or ``unknown``."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout
+        return head + ("-dirty" if dirty.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def meta_table(seed: int, runs: int) -> dict:
+    return {
+        "command": " ".join([Path(sys.executable).name, "-m", "experiments", *sys.argv[1:]]),
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "git_commit": git_commit(),
+        "host": platform.node(),
+        "versions": versions(),
+        "seeds": {f"run-{k:02d}": {"entropy": seed, "spawn_key": [k]} for k in range(runs)},
+        "seed_rule": "run k of every (arena, fitness) uses "
+        "numpy.random.SeedSequence(entropy=seed, spawn_key=(k,))",
+    }

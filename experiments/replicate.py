@@ -1,0 +1,238 @@
+"""``python -m experiments replicate``: the paper's protocol in-process, resumable.
+
+Defaults are the paper's (section 4): the medium and hard arenas, the four fitnesses, 11 runs
+of 2000 evaluations of T = 2000 steps, protocol ``paper``, isolated robots. The work is split
+over ``--workers`` processes (one arena's runs per process when it divides evenly); each
+process steps all its runs together. Rerunning the same command on the same ``--out``
+resumes from what is there and ends with the same results as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import time
+import tomllib
+import traceback
+from collections import defaultdict
+from pathlib import Path
+
+from tqdm import tqdm
+
+from experiments.analysis import write_summary
+from experiments.config import ExperimentConfig, load_config, to_toml
+from experiments.provenance import meta_table
+from experiments.runner import Job, run_arena
+from robot_agent.fitness import FITNESSES
+from swarm_protocol.errors import ConfigError
+from world_server.arena import load_arena
+
+EXTRA_TABLES = ("experiment", "meta")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "replicate",
+        help="run the paper's protocol in-process",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory (default: runs/replicate-<date>); resumed if it exists",
+    )
+    p.add_argument(
+        "--arenas", default=None, help="comma-separated arena names/files (default: medium,hard)"
+    )
+    p.add_argument(
+        "--fitnesses", default=None, help=f"comma-separated (default: {','.join(FITNESSES)})"
+    )
+    p.add_argument("--runs", type=int, default=None, help="runs per (arena, fitness) (11)")
+    p.add_argument("--evaluations", type=int, default=None, help="per run (default 2000)")
+    p.add_argument("--steps", type=int, default=None, help="T, steps per evaluation (2000)")
+    p.add_argument("--seed", type=int, default=None, help="master seed (default 0)")
+    p.add_argument("--protocol", choices=("paper", "embodied"), default=None)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--config", type=Path, default=None, help="TOML overriding model numbers")
+    p.add_argument("--force", action="store_true", help="overwrite a different experiment")
+    p.set_defaults(run=run)
+
+
+def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
+    """The config and the experiment's cells: command line > --config file > paper defaults.
+
+    A run directory's config.toml carries an ``[experiment]`` table (arenas, fitnesses, runs),
+    so ``--config DIR/config.toml`` reruns exactly that experiment.
+    """
+    cfg, extras = load_config(args.config, extra_sections=EXTRA_TABLES)
+    cfg = cfg.replace(
+        "run",
+        evaluations=args.evaluations,
+        steps=args.steps,
+        seed=args.seed,
+        protocol=args.protocol,
+    )
+    saved = extras.get("experiment", {})
+    defaults = {"arenas": ["medium", "hard"], "fitnesses": list(FITNESSES), "runs": 11}
+    unknown_keys = sorted(set(saved) - set(defaults))
+    if unknown_keys:
+        raise ConfigError(f"{args.config} [experiment]: unknown key(s) {unknown_keys}")
+    arenas = args.arenas.split(",") if args.arenas else saved.get("arenas", defaults["arenas"])
+    fitnesses = (
+        args.fitnesses.split(",")
+        if args.fitnesses
+        else saved.get("fitnesses", defaults["fitnesses"])
+    )
+    runs = args.runs if args.runs is not None else saved.get("runs", defaults["runs"])
+    arenas, fitnesses = [a for a in arenas if a], [f for f in fitnesses if f]
+    unknown = sorted(set(fitnesses) - set(FITNESSES))
+    if unknown:
+        raise ConfigError(f"--fitnesses: unknown {unknown}; known: {sorted(FITNESSES)}")
+    for a in arenas:
+        load_arena(a)  # a bad arena fails now, with its own message
+    if not isinstance(runs, int) or runs < 1 or args.workers < 1:
+        raise ConfigError("--runs and --workers must be >= 1")
+    return cfg, {"arenas": arenas, "fitnesses": fitnesses, "runs": runs}
+
+
+def prepare_directory(out: Path, cfg: ExperimentConfig, experiment: dict, *, force: bool) -> bool:
+    """Create or check `out`; returns True when resuming an existing experiment."""
+    config_path = out / "config.toml"
+    if config_path.exists():
+        with open(config_path, "rb") as fh:
+            old = tomllib.load(fh)
+        old.pop("meta", None)
+        new = tomllib.loads(to_toml(cfg, experiment=experiment))
+        if old == new:
+            return True
+        if not force:
+            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            raise ConfigError(
+                f"{out} holds a different experiment (tables {diff} differ); "
+                f"choose another --out, or --force to overwrite it"
+            )
+        shutil.rmtree(out)
+    elif out.exists() and any(out.iterdir()) and not force:
+        raise ConfigError(f"{out} exists and is not a run directory; use --force or another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    meta = meta_table(cfg.run.seed, experiment["runs"])
+    config_path.write_text(to_toml(cfg, experiment=experiment, meta=meta))
+    return False
+
+
+def partition(jobs: list[Job], workers: int) -> list[list[Job]]:
+    jobs = sorted(jobs)
+    size = -(-len(jobs) // workers)
+    return [jobs[i : i + size] for i in range(0, len(jobs), size)]
+
+
+def _worker(jobs: list[Job], cfg: ExperimentConfig, root: Path, queue: mp.Queue) -> None:
+    try:
+        by_arena: dict[str, list[Job]] = defaultdict(list)
+        for j in jobs:
+            by_arena[j.arena].append(j)
+        for arena_jobs in by_arena.values():
+            run_arena(
+                arena_jobs,
+                cfg,
+                root,
+                progress=lambda job, evals, steps: queue.put(("progress", job, evals)),
+            )
+        queue.put(("done", None, None))
+    except BaseException:  # report, then let the process end
+        queue.put(("error", None, traceback.format_exc()))
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, experiment = resolve(args)
+    out = args.out or Path("runs") / time.strftime("replicate-%Y%m%d-%H%M%S")
+    resumed = prepare_directory(out, cfg, experiment, force=args.force)
+    jobs = [
+        Job(a, f, k)
+        for a in experiment["arenas"]
+        for f in experiment["fitnesses"]
+        for k in range(experiment["runs"])
+    ]
+    print(
+        f"{'resuming' if resumed else 'writing'} {out} ({len(jobs)} runs, "
+        f"{cfg.run.evaluations} evaluations x {cfg.run.steps} steps)",
+        file=sys.stderr,
+    )
+    start = time.perf_counter()
+    execute(jobs, cfg, out, workers=min(args.workers, len(jobs)))
+    wall = time.perf_counter() - start
+    write_summary(out, cfg.metrics)
+    (out / "wall_time.txt").write_text(
+        f"{wall:.1f} s for {len(jobs)} runs{' (resumed)' if resumed else ''}\n"
+    )
+    print(
+        f"done in {wall:.0f} s: {out}/summary.csv; report with python -m experiments report {out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def execute(jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int) -> None:
+    """Run the jobs over `workers` processes with progress bars on stderr."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    chunks = partition(jobs, workers)
+    procs = [ctx.Process(target=_worker, args=(c, cfg, root, queue), daemon=True) for c in chunks]
+    total_evals = len(jobs) * cfg.run.evaluations
+    quiet = not sys.stderr.isatty()
+    overall = tqdm(
+        total=total_evals * cfg.run.steps,
+        unit="step",
+        unit_scale=True,
+        desc="robot-steps",
+        disable=quiet,
+        position=0,
+        dynamic_ncols=True,
+    )
+    cells = sorted({(j.arena, j.fitness) for j in jobs})
+    per_cell = {
+        c: tqdm(
+            total=sum(1 for j in jobs if (j.arena, j.fitness) == c) * cfg.run.evaluations,
+            desc=f"{c[0]}/{c[1]}",
+            unit="eval",
+            disable=quiet,
+            position=i + 1,
+            leave=False,
+            dynamic_ncols=True,
+        )
+        for i, c in enumerate(cells)
+    }
+    done_evals: dict[Job, int] = {}
+    for p in procs:
+        p.start()
+    finished = 0
+    try:
+        while finished < len(procs):
+            kind, job, value = queue.get()
+            if kind == "progress":
+                delta = value - done_evals.get(job, 0)
+                done_evals[job] = value
+                per_cell[(job.arena, job.fitness)].update(delta)
+                overall.update(delta * cfg.run.steps)
+            elif kind == "done":
+                finished += 1
+            else:
+                raise RuntimeError(f"a worker failed:\n{value}")
+    except BaseException:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=10)
+        print(f"\nstopped; rerun the same command to resume from {root}", file=sys.stderr)
+        raise
+    finally:
+        for bar in [overall, *per_cell.values()]:
+            bar.close()
+    for p in procs:
+        p.join()

@@ -1,0 +1,169 @@
+"""Result files of one run (one robot's history), written as the run goes and resumable.
+
+A run directory holds:
+
+- ``evaluations.csv``: one row per evaluation (`COLUMNS`), appended and flushed at each
+  evaluation's end, loadable with ``pandas.read_csv``;
+- ``visits.bin`` / ``visits.idx``: the fine-grid cells (`world_server.trace`) each evaluation
+  entered, as little-endian uint16 ids, and how many per evaluation (uint32);
+- ``state.bin``: the robot's checkpoint after its last completed evaluation, replaced
+  atomically (write to a temporary file, then rename).
+
+The checkpoint is the authority: on resume the other files are cut back to the evaluations it
+covers, so a crash loses at most the evaluation in flight and never leaves a torn row.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+_MAGIC = b"CSW1"
+COLUMNS = (
+    "evaluation",
+    "fitness",
+    "parent_fitness",
+    "sigma",
+    "outcome",
+    "accepted",
+    "restarted",
+    "restarts",
+    "sms_count",
+    "end_x",
+    "end_y",
+    "goal_reached",
+    "goal_distance",
+    "cells_visited",
+    "tick",
+)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Replace `path` with `data` so a reader sees the old or the new file, never half."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
+
+
+def format_row(values: dict, columns: Sequence[str] = COLUMNS) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow([_cell(values[c]) for c in columns])
+    return buf.getvalue()
+
+
+def _cell(v: object) -> object:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    if isinstance(v, bool | np.bool_):
+        return int(v)
+    return v
+
+
+def truncate_csv(path: Path, rows: int, header: str) -> None:
+    """Keep the header and the first `rows` complete data rows (a torn last line goes)."""
+    if not path.exists():
+        path.write_text(header)
+        return
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    complete = lines[:-1] if not data.endswith(b"\n") or lines[-1] == b"" else lines
+    complete = [ln for ln in complete if ln]
+    keep = complete[: 1 + rows]
+    if not keep or keep[0].decode() + "\n" != header:
+        keep = [header.rstrip("\n").encode(), *complete[1 : 1 + rows]]
+    path.write_bytes(b"\n".join(keep) + b"\n")
+
+
+@dataclass
+class RunFiles:
+    """The files of one run directory."""
+
+    directory: Path
+
+    def __post_init__(self) -> None:
+        self.directory = Path(self.directory)
+        self.csv = self.directory / "evaluations.csv"
+        self.visits = self.directory / "visits.bin"
+        self.index = self.directory / "visits.idx"
+        self.state = self.directory / "state.bin"
+        self._csv_fh = None
+        self._visits_fh = None
+        self._index_fh = None
+
+    def resume(self) -> tuple[int, bytes | None]:
+        """Open for appending after the last checkpoint; returns (evaluations done, state)."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        done, state = self.read_checkpoint()
+        header = ",".join(COLUMNS) + "\n"
+        truncate_csv(self.csv, done, header)
+        counts = self._read_index()[:done]
+        with open(self.index, "wb") as fh:
+            fh.write(counts.astype("<u4").tobytes())
+        keep = int(counts.sum()) * 2
+        with open(self.visits, "ab") as fh:
+            fh.truncate(keep)
+        self._csv_fh = open(self.csv, "a", newline="")  # noqa: SIM115 - closed in close()
+        self._visits_fh = open(self.visits, "ab")  # noqa: SIM115
+        self._index_fh = open(self.index, "ab")  # noqa: SIM115
+        return done, state
+
+    def read_checkpoint(self) -> tuple[int, bytes | None]:
+        """(evaluations the checkpoint covers, the state), or (0, None) without one."""
+        if not self.state.exists():
+            return 0, None
+        raw = self.state.read_bytes()
+        if len(raw) < 12 or raw[:4] != _MAGIC:
+            raise ValueError(f"{self.state}: not a curiosity-swarm checkpoint")
+        return int.from_bytes(raw[4:12], "little"), raw[12:]
+
+    def append(self, row: dict, fine_cells: np.ndarray) -> None:
+        """One evaluation: its CSV row and its visited cells, flushed."""
+        self._visits_fh.write(np.asarray(fine_cells, dtype="<u2").tobytes())
+        self._visits_fh.flush()
+        self._index_fh.write(np.array([len(fine_cells)], dtype="<u4").tobytes())
+        self._index_fh.flush()
+        self._csv_fh.write(format_row(row))
+        self._csv_fh.flush()
+
+    def checkpoint(self, evaluations: int, state: bytes) -> None:
+        """Record that `evaluations` are complete, with the state to resume from."""
+        write_atomic(self.state, _MAGIC + evaluations.to_bytes(8, "little") + state)
+
+    def close(self) -> None:
+        for fh in (self._csv_fh, self._visits_fh, self._index_fh):
+            if fh is not None:
+                fh.close()
+        self._csv_fh = self._visits_fh = self._index_fh = None
+
+    def _read_index(self) -> np.ndarray:
+        if not self.index.exists():
+            return np.zeros(0, dtype=np.uint32)
+        raw = self.index.read_bytes()
+        return np.frombuffer(raw[: len(raw) // 4 * 4], dtype="<u4")
+
+    # -- reading -----------------------------------------------------------------------------
+    def read_table(self) -> dict[str, np.ndarray]:
+        """evaluations.csv as columns of numpy arrays (no pandas needed)."""
+        with open(self.csv, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        out = {}
+        for c in COLUMNS:
+            vals = [r[c] for r in rows]
+            if c == "outcome":
+                out[c] = np.array(vals)
+            else:
+                out[c] = np.array([float(v) if v != "" else np.nan for v in vals])
+        return out
+
+    def read_visits(self) -> list[np.ndarray]:
+        counts = self._read_index()
+        ids = np.frombuffer(self.visits.read_bytes()[: int(counts.sum()) * 2], dtype="<u2")
+        return np.split(ids, np.cumsum(counts)[:-1]) if len(counts) else []
