@@ -129,7 +129,7 @@ def run_arena(
             if act.done.all():
                 return
             res = world.step(act.commands)
-            tracker.record(res.xy)
+            tracker.record(res.xy, res.translation_units)
             tick += 1
             readings = res.readings
             ends = np.flatnonzero((act.step == steps - 1) & ~act.done)

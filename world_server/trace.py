@@ -26,6 +26,7 @@ class Trace:
     end_heading_rad: float
     goal_distance_units: float  # closest approach of the robot's centre to the goal point
     goal_reached: bool  # came within the goal radius
+    path_units: float  # distance travelled: the sum of |translation achieved| over the steps
 
 
 class VisitTracker:
@@ -39,6 +40,7 @@ class VisitTracker:
         self.goal_radius = float(goal_radius_units)
         self._visited = np.zeros((0, self.grid.n_cells), dtype=bool)
         self._best_d2 = np.zeros(0)
+        self._path = np.zeros(0)
         self._origin = np.array(self.grid.origin)
         self._inv = 1.0 / self.grid.side_units
         self._cols = np.array([1, self.grid.cols], dtype=np.int64)
@@ -51,15 +53,18 @@ class VisitTracker:
                 [self._visited, np.zeros((grow, self.grid.n_cells), dtype=bool)]
             )
             self._best_d2 = np.concatenate([self._best_d2, np.full(grow, np.inf)])
+            self._path = np.concatenate([self._path, np.zeros(grow)])
         self._rows = np.arange(len(self._best_d2))
 
-    def record(self, xy: np.ndarray) -> None:
-        """Mark the cells of every robot's position (N, 2) (rows of removed robots: NaN)."""
+    def record(self, xy: np.ndarray, translation_units: np.ndarray) -> None:
+        """Mark the cells of every robot's position (N, 2) after a step, and add the step's
+        achieved translation (N,) to its path (rows of removed robots: NaN)."""
         cr = ((xy - self._origin) * self._inv).astype(np.int64)
         np.clip(cr, 0, [self.grid.cols - 1, self.grid.rows - 1], out=cr)
         self._visited[self._rows, cr @ self._cols] = True
         d = xy - self.goal
         np.minimum(self._best_d2, np.einsum("ij,ij->i", d, d), out=self._best_d2)
+        self._path += np.abs(translation_units)
 
     def finish(self, row: int, xy: np.ndarray, heading_rad: float) -> Trace:
         """Close robot `row`'s evaluation (its last pose given) and start a fresh record."""
@@ -74,6 +79,7 @@ class VisitTracker:
     def clear(self, row: int) -> None:
         self._visited[row] = False
         self._best_d2[row] = np.inf
+        self._path[row] = 0.0
 
 
 def coarsen(fine_cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:
