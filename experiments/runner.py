@@ -48,7 +48,7 @@ class Job:
 Progress = Callable[[Job, int, int], None]  # (job, evaluations done, robot-steps done)
 
 
-def report_row(report: EvalReport, trace: Trace, cells_visited: int) -> dict:
+def report_row(report: EvalReport, trace: Trace, cells_visited: int, steps: int) -> dict:
     """One row of evaluations.csv from the agent's report and the world's trace."""
     return {
         "evaluation": report.evaluation,
@@ -63,9 +63,10 @@ def report_row(report: EvalReport, trace: Trace, cells_visited: int) -> dict:
         "end_x": trace.end_xy[0],
         "end_y": trace.end_xy[1],
         "goal_reached": trace.goal_reached,
+        "path_units": trace.path_units,
         "goal_distance": trace.goal_distance_units,
         "cells_visited": cells_visited,
-        "tick": report.tick,
+        "tick": (report.evaluation + 1) * steps,  # the robot's age in steps
     }
 
 
@@ -120,7 +121,7 @@ def run_arena(
                 trace = pending[row]
                 pending[row] = None
                 cells = len(coarsen(trace.fine_cells, fine, metric))
-                files[row].append(report_row(rep, trace, cells), trace.fine_cells)
+                files[row].append(report_row(rep, trace, cells, steps), trace.fine_cells)
                 pose = [trace.end_xy[0], trace.end_xy[1], trace.end_heading_rad]
                 state = codec.packb({"agent": agent.get_state(row), "pose": pose})
                 files[row].checkpoint(rep.evaluation + 1, state)

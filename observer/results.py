@@ -3,7 +3,8 @@
 A run directory holds:
 
 - ``evaluations.csv``: one row per evaluation (`COLUMNS`), appended and flushed at each
-  evaluation's end, loadable with ``pandas.read_csv``;
+  evaluation's end, loadable with ``pandas.read_csv``. ``tick`` is the robot's age in steps at
+  the end of the evaluation in an in-process run, the world's tick in a swarm;
 - ``visits.bin`` / ``visits.idx``: the fine-grid cells (`world_server.trace`) each evaluation
   entered, as little-endian uint16 ids, and how many per evaluation (uint32);
 - ``state.bin``: the robot's checkpoint after its last completed evaluation, replaced
@@ -40,6 +41,7 @@ COLUMNS = (
     "end_y",
     "goal_reached",
     "goal_distance",
+    "path_units",
     "cells_visited",
     "tick",
 )

@@ -70,11 +70,10 @@ class VisitTracker:
         """Close robot `row`'s evaluation (its last pose given) and start a fresh record."""
         cells = np.flatnonzero(self._visited[row]).astype(np.uint16)
         dist = float(np.sqrt(self._best_d2[row]))
-        self._visited[row] = False
-        self._best_d2[row] = np.inf
-        return Trace(
-            cells, (float(xy[0]), float(xy[1])), float(heading_rad), dist, dist <= self.goal_radius
-        )
+        path = float(self._path[row])
+        self.clear(row)
+        end = (float(xy[0]), float(xy[1]))
+        return Trace(cells, end, float(heading_rad), dist, dist <= self.goal_radius, path)
 
     def clear(self, row: int) -> None:
         self._visited[row] = False

@@ -1,0 +1,108 @@
+"""The in-process protocol: files as the paper's runs need them, exact resume after a kill."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from experiments.analysis import discover_jobs, load_run
+from observer.results import COLUMNS
+
+ROOT = Path(__file__).resolve().parents[2]
+SMALL = ["--runs", "2", "--evaluations", "12", "--steps", "150", "--workers", "2"]
+
+
+def replicate(out, *extra, check=True):
+    cmd = [sys.executable, "-m", "experiments", "replicate", "--out", str(out), *SMALL, *extra]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=check)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "small"
+    replicate(out)
+    return out
+
+
+def test_small_replicate_writes_every_run(small_run):
+    jobs = discover_jobs(small_run)
+    assert len(jobs) == 2 * 4 * 2
+    for job in jobs:
+        run = load_run(small_run, job)
+        assert run.evaluations == 12
+        assert list(run.table) == list(COLUMNS)
+        assert run.table["evaluation"].tolist() == list(range(12))
+        assert (run.table["tick"] == 150 * (run.table["evaluation"] + 1)).all()
+        assert all(len(c) > 0 for c in run.fine_cells)
+        assert (run.table["path_units"] > 0).any()
+    text = (small_run / "config.toml").read_text()
+    for needle in ("[run]", "[experiment]", "[meta]", "git_commit", "spawn_key", "numpy"):
+        assert needle in text
+    with open(small_run / "summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * 4 * 2 * 3 * 3  # selection x fitness x arena x l x cell side
+    assert all(0 <= float(r["mean"]) <= 100 for r in rows)
+
+
+def test_same_seed_gives_identical_runs_and_the_fitnesses_share_initial_genomes(
+    small_run, tmp_path
+):
+    again = tmp_path / "again"
+    replicate(again, "--arenas", "hard", "--fitnesses", "curiosity")
+    a = (small_run / "hard/curiosity/run-01/evaluations.csv").read_bytes()
+    assert a == (again / "hard/curiosity/run-01/evaluations.csv").read_bytes()
+    other = tmp_path / "other"
+    replicate(other, "--arenas", "hard", "--fitnesses", "curiosity", "--seed", "5")
+    assert a != (other / "hard/curiosity/run-01/evaluations.csv").read_bytes()
+
+
+def test_a_different_experiment_in_the_same_directory_is_refused(small_run):
+    proc = replicate(small_run, "--seed", "3", check=False)
+    assert proc.returncode == 2
+    assert "holds a different experiment" in proc.stderr and "--force" in proc.stderr
+
+
+def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "experiments",
+        "replicate",
+        "--out",
+        str(out),
+        "--runs",
+        "2",
+        "--evaluations",
+        "12",
+        "--steps",
+        "150",
+        "--workers",
+        "1",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    target = out / "medium/curiosity/run-00/evaluations.csv"
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline:
+            if target.exists() and len(target.read_text().splitlines()) >= 5:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the run did not progress")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the process group this test started
+        proc.wait(timeout=30)
+    partial = len(target.read_text().splitlines()) - 1
+    assert 4 <= partial < 12
+    subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
+    for job in discover_jobs(small_run):
+        rel = job.directory(Path(".")) / "evaluations.csv"
+        assert (out / rel).read_bytes() == (small_run / rel).read_bytes(), rel
