@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from experiments import bench, replicate
+from experiments import bench, replicate, report
 from swarm_protocol.errors import SwarmError
 
 
@@ -14,6 +14,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     bench.add_parser(sub)
     replicate.add_parser(sub)
+    report.add_parser(sub)
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)

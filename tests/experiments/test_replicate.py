@@ -106,3 +106,42 @@ def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
     for job in discover_jobs(small_run):
         rel = job.directory(Path(".")) / "evaluations.csv"
         assert (out / rel).read_bytes() == (small_run / rel).read_bytes(), rel
+
+
+def test_report_writes_table1_claims_model_and_figures(small_run):
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments", "report", str(small_run)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
+    assert "index.md" in proc.stdout
+    report = small_run / "report"
+    table = (report / "table1.md").read_text()
+    for side in ("Cell side 8", "Cell side 16", "Cell side 20"):
+        assert side in table
+    # 2 selections x 4 fitnesses x (ours, paper, delta) rows per side, paper values included
+    assert table.count("| best100 | curiosity | ours |") == 3
+    assert "35.78 (9.04)" in table and "47.24 (3.75)" in table
+    claims = (report / "claims.md").read_text()
+    assert claims.count("| yes |") + claims.count("| no |") >= 30
+    assert "novelty > curiosity" in claims and "comparisons hold" in claims
+    model = (report / "model.md").read_text()
+    assert model.count("| medium |") == 4 and model.count("| hard |") == 4
+    for name in ("fig3-medium.png", "fig3-hard.png", "fitness-medium.png", "fitness-hard.png"):
+        data = (report / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        assert f"({name})" in (report / "index.md").read_text()
+
+
+def test_report_of_a_directory_without_runs_is_a_clear_error(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments", "report", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2 and "not a replicate directory" in proc.stderr

@@ -1,0 +1,93 @@
+"""The report's figures: Fig. 3's visit maps and fitness-over-evaluations curves (matplotlib)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from world_server.arena import Arena, CellGrid
+
+
+def _walls(ax: plt.Axes, arena: Arena) -> None:
+    for x1, y1, x2, y2 in arena.walls:
+        ax.plot([x1, x2], [y1, y2], color="black", linewidth=1.2)
+    x0, y0, x1, y1 = arena.bounds
+    ax.set_xlim(x0 - 2, x1 + 2)
+    ax.set_ylim(y1 + 2, y0 - 2)  # y axis down, as the maze files
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def visit_maps(
+    path: Path,
+    arena: Arena,
+    grid: CellGrid,
+    maps: dict[str, dict[str, np.ndarray]],
+    *,
+    level: int,
+    fitnesses: list[str],
+) -> None:
+    """The paper's Fig. 3 layout: one column per fitness, best-100 (top) and all (bottom);
+    a cell is drawn when the pooled visit count over the runs is at least `level`."""
+    fig, axes = plt.subplots(2, len(fitnesses), figsize=(3.1 * len(fitnesses), 6.6), squeeze=False)
+    extent = (
+        grid.origin[0],
+        grid.origin[0] + grid.cols * grid.side_units,
+        grid.origin[1] + grid.rows * grid.side_units,
+        grid.origin[1],
+    )
+    for col, fit in enumerate(fitnesses):
+        for row, sel in enumerate(("best100", "all")):
+            ax = axes[row, col]
+            counts = maps[sel][fit].reshape(grid.rows, grid.cols)
+            shown = np.where((counts >= level) & grid.inside, 1.0, np.nan)
+            ax.imshow(
+                shown,
+                extent=extent,
+                origin="upper",
+                cmap="autumn",
+                vmin=0,
+                vmax=1.5,
+                interpolation="nearest",
+            )
+            _walls(ax, arena)
+            if row == 0:
+                ax.set_title(fit.capitalize(), fontsize=11)
+            if col == 0:
+                ax.set_ylabel("100 best" if sel == "best100" else "all individuals")
+    fig.suptitle(
+        f"{arena.name} arena: cells visited {level} times or more, pooled over runs "
+        f"(cell side {grid.side_units:g})",
+        fontsize=11,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def fitness_curves(path: Path, arena_name: str, curves: dict[str, np.ndarray]) -> None:
+    """Median and quartiles over runs of the fitness of each evaluation (rolling mean of 20)."""
+    fits = list(curves)
+    fig, axes = plt.subplots(1, len(fits), figsize=(3.4 * len(fits), 3.0), squeeze=False)
+    for ax, fit in zip(axes[0], fits, strict=True):
+        values = curves[fit]  # (runs, evaluations)
+        window = max(1, min(20, values.shape[1] // 10))
+        kernel = np.ones(window) / window
+        smooth = np.array([np.convolve(v, kernel, mode="valid") for v in values])
+        x = np.arange(smooth.shape[1]) + window // 2
+        q1, med, q3 = np.percentile(smooth, [25, 50, 75], axis=0)
+        ax.fill_between(x, q1, q3, alpha=0.3, color="tab:blue", linewidth=0)
+        ax.plot(x, med, color="tab:blue", linewidth=1.2)
+        ax.set_title(fit.capitalize(), fontsize=10)
+        ax.set_xlabel("evaluation")
+    axes[0, 0].set_ylabel("fitness (median, quartiles)")
+    fig.suptitle(f"{arena_name} arena: fitness over evaluations", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,426 @@
+"""``python -m experiments report DIR``: Table 1 beside the paper's, the paper's claims with
+rank tests, what the runs say about the model, and Fig. 3, in ``DIR/report/``."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import mannwhitneyu
+
+from experiments.analysis import (
+    SUMMARY_COLUMNS,
+    RunData,
+    coarse_cells,
+    discover_jobs,
+    load_run,
+    run_counts,
+    run_metrics,
+    summarise,
+    write_csv,
+)
+from experiments.config import load_config
+from experiments.figures import fitness_curves, visit_maps
+from observer.metrics import SELECTIONS, goal_stats, mean_std
+from swarm_protocol.errors import ConfigError
+from world_server.arena import load_arena
+
+PAPER_FITNESSES = ("curiosity", "discovery", "displacement", "novelty")
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One qualitative claim of the paper's section 4, as comparisons of two fitnesses."""
+
+    text: str
+    selection: str
+    arena: str
+    subject: str
+    others: tuple[str, ...]
+    kind: str  # "greater", "less" or "not_worse" (subject vs each other)
+    metric: str = "patrolling"  # or "goal" (fraction of individuals reaching the goal)
+
+
+CLAIMS = (
+    Claim(
+        "Best 100, medium arena: Novelty is clearly outperforming the other approaches",
+        "best100",
+        "medium",
+        "novelty",
+        ("curiosity", "discovery", "displacement"),
+        "greater",
+    ),
+    Claim(
+        "Best 100, hard arena: Curiosity catches up with Novelty",
+        "best100",
+        "hard",
+        "curiosity",
+        ("novelty",),
+        "not_worse",
+    ),
+    Claim(
+        "Best 100, hard arena: Displacement catches up (to a lesser extent)",
+        "best100",
+        "hard",
+        "displacement",
+        ("novelty",),
+        "not_worse",
+    ),
+    Claim(
+        "Best 100: Discovery performs poorly (medium arena)",
+        "best100",
+        "medium",
+        "discovery",
+        ("curiosity", "displacement", "novelty"),
+        "less",
+    ),
+    Claim(
+        "Best 100: Discovery performs poorly (hard arena)",
+        "best100",
+        "hard",
+        "discovery",
+        ("curiosity", "displacement", "novelty"),
+        "less",
+    ),
+    Claim(
+        "All individuals: the best performing fitness is Curiosity, clearer on the hard arena",
+        "all",
+        "hard",
+        "curiosity",
+        ("discovery", "displacement", "novelty"),
+        "greater",
+    ),
+    Claim(
+        "All individuals: Curiosity beats Novelty (medium arena)",
+        "all",
+        "medium",
+        "curiosity",
+        ("novelty",),
+        "greater",
+    ),
+    Claim(
+        "All individuals: Displacement reaches better performances than Novelty (hard)",
+        "all",
+        "hard",
+        "displacement",
+        ("novelty",),
+        "greater",
+    ),
+    Claim(
+        "All individuals: Displacement reaches better performances than Novelty (medium)",
+        "all",
+        "medium",
+        "displacement",
+        ("novelty",),
+        "greater",
+    ),
+    Claim(
+        "All individuals: Discovery is almost as good as the others (not worse than Novelty, hard)",
+        "all",
+        "hard",
+        "discovery",
+        ("novelty",),
+        "not_worse",
+    ),
+    Claim(
+        "Far chambers are more densely visited by Curiosity runs than by Novelty ones "
+        "(hard; fraction of individuals reaching the goal)",
+        "all",
+        "hard",
+        "curiosity",
+        ("novelty",),
+        "greater",
+        metric="goal",
+    ),
+)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "report", help="write DIR/report/ from a replicate directory", description=__doc__
+    )
+    p.add_argument("directory", type=Path)
+    p.set_defaults(run=run)
+
+
+def paper_table() -> dict[tuple, tuple[float, float]]:
+    text = resources.files("experiments.data").joinpath("table1.csv").read_text()
+    return {
+        (r["selection"], r["fitness"], r["arena"], int(r["l"])): (float(r["mean"]), float(r["std"]))
+        for r in csv.DictReader(text.splitlines())
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    root = Path(args.directory)
+    if not (root / "config.toml").exists():
+        raise ConfigError(f"{root}: not a replicate directory (no config.toml)")
+    started = time.perf_counter()
+    cfg, extras = load_config(root / "config.toml", extra_sections=("experiment", "meta"))
+    jobs = discover_jobs(root)
+    if not jobs:
+        raise ConfigError(f"{root}: no runs with results yet")
+    runs = [load_run(root, j) for j in jobs]
+    out = root / "report"
+    out.mkdir(exist_ok=True)
+    per_run = [row for r in runs for row in run_metrics(r, cfg.metrics)]
+    summary = summarise(per_run)
+    write_csv(root / "summary.csv", summary, SUMMARY_COLUMNS)
+    arenas = sorted({j.arena for j in jobs}, key=lambda a: (a != "medium", a))
+    fitnesses = [f for f in PAPER_FITNESSES if any(j.fitness == f for j in jobs)]
+    fitnesses += sorted({j.fitness for j in jobs} - set(fitnesses))
+    (out / "table1.md").write_text(
+        table1_md(summary, cfg.metrics.cell_sides, arenas, fitnesses, cfg.metrics.levels)
+    )
+    (out / "claims.md").write_text(
+        claims_md(per_run, runs, cfg.metrics.cell_sides[0], cfg.metrics.levels)
+    )
+    (out / "model.md").write_text(model_md(runs, arenas, fitnesses, cfg.metrics))
+    figures = []
+    side = cfg.metrics.cell_sides[0]
+    level = max(cfg.metrics.levels)
+    for arena_name in arenas:
+        arena = load_arena(arena_name)
+        grid = arena.grid(side)
+        maps = {sel: {} for sel in SELECTIONS}
+        curves = {}
+        for fit in fitnesses:
+            cell_runs = [r for r in runs if r.job.arena == arena_name and r.job.fitness == fit]
+            if not cell_runs:
+                continue
+            for sel in SELECTIONS:
+                maps[sel][fit] = sum(
+                    run_counts(r, side, sel, cfg.metrics.best_count) for r in cell_runs
+                )
+            n = min(r.evaluations for r in cell_runs)
+            curves[fit] = np.array([r.table["fitness"][:n] for r in cell_runs])
+        present = [f for f in fitnesses if f in curves]
+        visit_maps(
+            out / f"fig3-{arena_name}.png", arena, grid, maps, level=level, fitnesses=present
+        )
+        fitness_curves(out / f"fitness-{arena_name}.png", arena_name, curves)
+        figures += [f"fig3-{arena_name}.png", f"fitness-{arena_name}.png"]
+    elapsed = time.perf_counter() - started
+    (out / "index.md").write_text(index_md(root, extras, jobs, figures, elapsed))
+    print(f"wrote {out}/index.md")
+    return 0
+
+
+def _fmt(m: float, s: float) -> str:
+    return f"{m:.2f} ({s:.2f})"
+
+
+def table1_md(
+    summary: list[dict],
+    sides: tuple[float, ...],
+    arenas: list[str],
+    fitnesses: list[str],
+    levels: tuple[int, ...],
+) -> str:
+    paper = paper_table()
+    ours = {(r["selection"], r["fitness"], r["arena"], r["l"], r["cell"]): r for r in summary}
+    lines = [
+        "# Table 1: patrolling p(l), ours beside the paper's",
+        "",
+        "p(l): percentage of the arena's cells visited at least l times, mean (std) over "
+        "the runs; *paper* is Delarboulas et al. (2010), Table 1; Δ = ours - paper. The "
+        "paper does not state its cell size; the first table uses the default side.",
+        "",
+    ]
+    for side in sides:
+        lines += [f"## Cell side {side:g}", ""]
+        head = ["selection", "fitness", ""] + [f"{a} l={lv}" for a in arenas for lv in levels]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for sel in SELECTIONS:
+            for fit in fitnesses:
+                cells_o, cells_p, cells_d = [], [], []
+                for a in arenas:
+                    for lv in levels:
+                        o = ours.get((sel, fit, a, lv, side))
+                        p = paper.get((sel, fit, a, lv))
+                        cells_o.append(_fmt(o["mean"], o["std"]) if o else "-")
+                        cells_p.append(_fmt(*p) if p else "-")
+                        cells_d.append(f"{o['mean'] - p[0]:+.2f}" if o and p else "-")
+                lines.append(f"| {sel} | {fit} | ours | " + " | ".join(cells_o) + " |")
+                lines.append("| | | paper | " + " | ".join(cells_p) + " |")
+                lines.append("| | | Δ | " + " | ".join(cells_d) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _values(
+    per_run: list[dict], sel: str, fit: str, arena: str, lv: int, side: float
+) -> list[float]:
+    rows = [
+        r
+        for r in per_run
+        if (r["selection"], r["fitness"], r["arena"], r["l"], r["cell"])
+        == (sel, fit, arena, lv, side)
+    ]
+    return [r["p"] for r in sorted(rows, key=lambda r: r["run"])]
+
+
+def _goal_values(runs: list[RunData], fit: str, arena: str) -> list[float]:
+    return [
+        goal_stats(r.table["goal_reached"] > 0).fraction * 100
+        for r in runs
+        if r.job.fitness == fit and r.job.arena == arena
+    ]
+
+
+def judge(kind: str, a: list[float], b: list[float]) -> tuple[float, bool]:
+    """Two-sided Mann-Whitney U p-value, and whether the claim holds at the 5% level."""
+    if len(a) < 2 or len(b) < 2:
+        return math.nan, False
+    tied = np.ptp(a + b) == 0  # all values equal: no evidence either way
+    p = 1.0 if tied else float(mannwhitneyu(a, b, alternative="two-sided").pvalue)
+    ma, mb = float(np.mean(a)), float(np.mean(b))
+    if kind == "greater":
+        return p, ma > mb and p < 0.05
+    if kind == "less":
+        return p, ma < mb and p < 0.05
+    return p, not (ma < mb and p < 0.05)  # not_worse
+
+
+def claims_md(
+    per_run: list[dict], runs: list[RunData], side: float, levels: tuple[int, ...]
+) -> str:
+    paper = paper_table()
+    lines = [
+        "# The paper's claims, checked one by one",
+        "",
+        "Each of section 4's qualitative claims, split into comparisons of two "
+        "fitnesses over the runs (two-sided Mann-Whitney U test, scipy). *greater* / "
+        "*less* hold when the means go the claimed way and p < 0.05; *not worse* holds "
+        f"unless the subject is significantly lower. Patrolling at cell side {side:g}.",
+        "",
+        "| claim | comparison | l | ours (mean) | paper (mean) | p | holds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    held = total = 0
+    for claim in CLAIMS:
+        for other in claim.others:
+            for lv in levels if claim.metric == "patrolling" else (None,):
+                if claim.metric == "goal":
+                    a = _goal_values(runs, claim.subject, claim.arena)
+                    b = _goal_values(runs, other, claim.arena)
+                    pa = pb = None
+                else:
+                    a = _values(per_run, claim.selection, claim.subject, claim.arena, lv, side)
+                    b = _values(per_run, claim.selection, other, claim.arena, lv, side)
+                    pa = paper.get((claim.selection, claim.subject, claim.arena, lv))
+                    pb = paper.get((claim.selection, other, claim.arena, lv))
+                if not a or not b:
+                    continue
+                p, ok = judge(claim.kind, a, b)
+                held += ok
+                total += 1
+                sign = {"greater": ">", "less": "<", "not_worse": ">="}[claim.kind]
+                ours = f"{np.mean(a):.2f} vs {np.mean(b):.2f}"
+                pap = f"{pa[0]:.2f} vs {pb[0]:.2f}" if pa and pb else "-"
+                lines.append(
+                    f"| {claim.text} | {claim.subject} {sign} {other} | "
+                    f"{lv if lv is not None else 'goal %'} | {ours} | {pap} | "
+                    f"{p:.3g} | {'yes' if ok else 'no'} |"
+                )
+    lines += ["", f"{held} of {total} comparisons hold."]
+    return "\n".join(lines)
+
+
+def model_md(runs: list[RunData], arenas: list[str], fitnesses: list[str], metrics) -> str:
+    side = metrics.cell_sides[0]
+    lines = [
+        "# What the runs say about the model",
+        "",
+        "To judge a mismatch with the paper: how many sensori-motor states the robots "
+        "make (the paper expects a few hundred), how much of the arena one good "
+        "individual covers, how far robots travel, how often the ES restarts, and how "
+        "often the goal chamber is reached. Means (std) over runs.",
+        "",
+        "| arena | fitness | sms / evaluation (first 100, last 100) | best individual's "
+        f"coverage % (side {side:g}) | path / evaluation | restarts / run | accepted % | "
+        "reach goal % | first reach (median eval) |",
+        "|" + "---|" * 9,
+    ]
+    for a in arenas:
+        grid = load_arena(a).grid(side)
+        inside = grid.inside.ravel()
+        for f in fitnesses:
+            rs = [r for r in runs if r.job.arena == a and r.job.fitness == f]
+            if not rs:
+                continue
+            sms = [r.table["sms_count"] for r in rs]
+            if sms[0][0] >= 0:
+                first = mean_std([float(np.mean(s[:100])) for s in sms])
+                last = mean_std([float(np.mean(s[-100:])) for s in sms])
+                sms_txt = f"{first[0]:.0f}, {last[0]:.0f}"
+            else:
+                sms_txt = "-"
+            cover = []
+            for r in rs:
+                best = int(np.argmax(r.table["fitness"]))
+                cells = coarse_cells(r, side)[best]
+                cover.append(100.0 * inside[cells].sum() / inside.sum())
+            path = mean_std([float(np.mean(r.table["path_units"])) for r in rs])
+            restarts = mean_std([float(r.table["restarts"][-1]) for r in rs])
+            accepted = mean_std([100.0 * float(np.mean(r.table["accepted"])) for r in rs])
+            goals = [goal_stats(r.table["goal_reached"] > 0) for r in rs]
+            reach = mean_std([100.0 * g.fraction for g in goals])
+            firsts = [g.first_evaluation for g in goals if g.first_evaluation is not None]
+            first_txt = (
+                f"{int(np.median(firsts))} ({len(firsts)}/{len(rs)} runs)"
+                if firsts
+                else f"never (0/{len(rs)})"
+            )
+            lines.append(
+                f"| {a} | {f} | {sms_txt} | {_fmt(*mean_std(cover))} | "
+                f"{_fmt(*path)} | {_fmt(*restarts)} | {_fmt(*accepted)} | "
+                f"{_fmt(*reach)} | {first_txt} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: float) -> str:
+    meta = extras.get("meta", {})
+    exp = extras.get("experiment", {})
+    wall = (
+        (root / "wall_time.txt").read_text().strip()
+        if (root / "wall_time.txt").exists()
+        else "unknown (still running, or run elsewhere)"
+    )
+    with open(root / "config.toml", "rb") as fh:
+        model = {k: v for k, v in tomllib.load(fh).items() if k not in ("meta", "experiment")}
+    lines = [
+        "# Replication report",
+        "",
+        f"- runs: {len(jobs)} ({', '.join(exp.get('arenas', []))} x "
+        f"{', '.join(exp.get('fitnesses', []))} x {exp.get('runs', '?')} runs)",
+        f"- command: `{meta.get('command', '?')}`",
+        f"- commit: `{meta.get('git_commit', '?')}`, created {meta.get('created', '?')}",
+        f"- wall time of the runs: {wall}; this report: {elapsed:.0f} s",
+        f"- run budget: {model['run']['evaluations']} evaluations x "
+        f"{model['run']['steps']} steps, protocol {model['run']['protocol']}, "
+        f"seed {model['run']['seed']}",
+        "",
+        "## Contents",
+        "",
+        "- [table1.md](table1.md): Table 1 beside the paper's, for each cell side",
+        "- [claims.md](claims.md): the paper's claims with Mann-Whitney U tests",
+        "- [model.md](model.md): sms counts, coverage, paths, restarts, goal",
+        *[f"- [{f}]({f})" for f in figures],
+        "",
+        "## Figures",
+        "",
+        *[f"![{f}]({f})" for f in figures],
+        "",
+        "The full resolved config is `config.toml` in the run directory.",
+        "",
+    ]
+    return "\n".join(lines)
