@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from experiments import bench, replicate, report
+from experiments import bench, launch, replicate, report
 from swarm_protocol.errors import SwarmError
 
 
@@ -15,6 +15,7 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_parser(sub)
     replicate.add_parser(sub)
     report.add_parser(sub)
+    launch.add_parser(sub)
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)

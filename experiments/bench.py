@@ -4,6 +4,9 @@
 and 64 in shared mode, on one core. Robots are driven by commands that change every 50 steps
 (like a controller crossing a corridor), so they drive, turn and bang into walls.
 
+``--pipeline``: the in-process runner's whole loop (world, agents, visit traces, result
+files), for N = 1, 64, 1024 runs of one fitness in one process, one evaluation of T steps.
+
 ``--agent``: the agent core alone (controller, clustering, fitness, evaluation ends every
 T = 2000 steps) for K = 1, 64, 1024 robots of one fitness. The sense stream is recorded
 first from a World driven by robots of that fitness (up to 64 of them, tiled for more), so
@@ -102,6 +105,34 @@ def agent_rows(quick: bool) -> Iterator[dict]:
             yield {"bench": "agent", "fitness": fitness, "n": k, "robot_steps_per_s": round(rate)}
 
 
+def bench_pipeline(fitness: str, n: int, *, steps: int) -> float:
+    """Robot-steps/s of `run_arena` for `n` runs of `fitness` (one evaluation of `steps`)."""
+    import tempfile
+    from pathlib import Path
+
+    from experiments.config import ExperimentConfig
+    from experiments.runner import Job, run_arena
+
+    cfg = ExperimentConfig().replace("run", evaluations=1, steps=steps)
+    jobs = [Job("hard", fitness, k) for k in range(n)]
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        run_arena(jobs, cfg, Path(tmp))
+        return n * steps / (time.perf_counter() - start)
+
+
+def pipeline_rows(quick: bool) -> Iterator[dict]:
+    for fitness in FITNESS_NAMES:
+        for n, steps in ((1, 2000), (64, 2000), (1024, 400)):
+            steps = steps // 10 if quick else steps
+            yield {
+                "bench": "pipeline",
+                "fitness": fitness,
+                "n": n,
+                "robot_steps_per_s": round(bench_pipeline(fitness, n, steps=steps)),
+            }
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
@@ -111,13 +142,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--world", action="store_true", help="the World alone")
     p.add_argument("--agent", action="store_true", help="the agent core alone")
+    p.add_argument("--pipeline", action="store_true", help="world + agents, in-process")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--quick", action="store_true", help="10x fewer steps (a smoke test)")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    benches = {"world": world_rows, "agent": agent_rows}
+    benches = {"world": world_rows, "agent": agent_rows, "pipeline": pipeline_rows}
     selected = [name for name in benches if getattr(args, name)] or list(benches)
     rows = []
     for name in selected:

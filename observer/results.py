@@ -19,12 +19,13 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from swarm_protocol.files import write_atomic
 
 _MAGIC = b"CSW1"
 COLUMNS = (
@@ -45,14 +46,6 @@ COLUMNS = (
     "cells_visited",
     "tick",
 )
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Replace `path` with `data` so a reader sees the old or the new file, never half."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
 
 
 def format_row(values: dict, columns: Sequence[str] = COLUMNS) -> str:
@@ -169,3 +162,76 @@ class RunFiles:
         counts = self._read_index()
         ids = np.frombuffer(self.visits.read_bytes()[: int(counts.sum()) * 2], dtype="<u2")
         return np.split(ids, np.cumsum(counts)[:-1]) if len(counts) else []
+
+
+SWARM_COLUMNS = ("robot_id", *COLUMNS)
+
+
+class SwarmResults:
+    """The observer's files: ``evaluations.csv`` (one row per robot and evaluation, with a
+    ``robot_id`` column) and ``visits/robot-<id>.{bin,idx}``. Opening an existing directory
+    resumes it: a torn last line is dropped and visits are cut back to the rows kept."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
+        self.csv = self.directory / "evaluations.csv"
+        self.visits_dir = self.directory / "visits"
+        self.visits_dir.mkdir(parents=True, exist_ok=True)
+        header = ",".join(SWARM_COLUMNS) + "\n"
+        rows = self._complete_rows()
+        truncate_csv(self.csv, len(rows), header)
+        self.written: set[tuple[int, int]] = set()
+        per_robot: dict[int, int] = {}
+        for r in rows:
+            rid, ev = int(r["robot_id"]), int(r["evaluation"])
+            self.written.add((rid, ev))
+            per_robot[rid] = per_robot.get(rid, 0) + 1
+        for path in self.visits_dir.glob("robot-*.idx"):
+            rid = int(path.stem.split("-")[1])
+            keep = per_robot.get(rid, 0)
+            counts = np.frombuffer(path.read_bytes()[: keep * 4], dtype="<u4")
+            path.write_bytes(counts.tobytes())
+            with open(path.with_suffix(".bin"), "ab") as fh:
+                fh.truncate(int(counts.sum()) * 2)
+        self._csv_fh = open(self.csv, "a", newline="")  # noqa: SIM115 - closed in close()
+
+    def _complete_rows(self) -> list[dict]:
+        if not self.csv.exists():
+            return []
+        data = self.csv.read_text()
+        lines = data.split("\n")
+        if not data.endswith("\n"):
+            lines = lines[:-1]  # torn last line
+        text = "\n".join(ln for ln in lines if ln) + "\n"
+        return [
+            r
+            for r in csv.DictReader(io.StringIO(text))
+            if r.get("robot_id") not in (None, "") and r.get("tick") not in (None, "")
+        ]
+
+    def append(self, row: dict, fine_cells: np.ndarray) -> None:
+        rid = int(row["robot_id"])
+        base = self.visits_dir / f"robot-{rid}"
+        with open(base.with_suffix(".bin"), "ab") as fh:
+            fh.write(np.asarray(fine_cells, dtype="<u2").tobytes())
+        with open(base.with_suffix(".idx"), "ab") as fh:
+            fh.write(np.array([len(fine_cells)], dtype="<u4").tobytes())
+        self._csv_fh.write(format_row(row, SWARM_COLUMNS))
+        self._csv_fh.flush()
+        self.written.add((rid, int(row["evaluation"])))
+
+    def visits(self, robot_id: int) -> list[np.ndarray]:
+        base = self.visits_dir / f"robot-{robot_id}"
+        idx = base.with_suffix(".idx")
+        if not idx.exists():
+            return []
+        counts = np.frombuffer(idx.read_bytes(), dtype="<u4")
+        ids = np.frombuffer(base.with_suffix(".bin").read_bytes(), dtype="<u2")
+        return np.split(ids[: int(counts.sum())], np.cumsum(counts)[:-1]) if len(counts) else []
+
+    def rows(self) -> list[dict]:
+        self._csv_fh.flush()
+        return self._complete_rows()
+
+    def close(self) -> None:
+        self._csv_fh.close()

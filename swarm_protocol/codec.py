@@ -37,3 +37,313 @@ def unpackb(data: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> Any:
     if len(data) > max_bytes:
         raise ValueError(f"payload of {len(data)} bytes exceeds {max_bytes}")
     return msgpack.unpackb(data, ext_hook=_ext_hook, raw=False, strict_map_key=False)
+
+
+# -- the wire format of the messages -----------------------------------------------------------
+# Each message is a msgpack map with "v" (protocol version) and "k" (its kind); arrays travel
+# as little-endian raw bytes. `decode` checks type, version, shape, finiteness and that the
+# robot ids match the key they came on; anything wrong raises MessageError(kind, detail).
+
+import math as _math  # noqa: E402
+
+import numpy as _np  # noqa: E402
+
+from swarm_protocol import PROTOCOL_VERSION  # noqa: E402
+from swarm_protocol import messages as _m  # noqa: E402
+from swarm_protocol.errors import MessageError  # noqa: E402
+from swarm_protocol.keys import MAX_ROBOT_ID  # noqa: E402
+
+MAX_ROBOTS_PER_MESSAGE = 100_000
+
+
+def _arr(a: _np.ndarray, dtype: str) -> bytes:
+    return _np.ascontiguousarray(a, dtype=dtype).tobytes()
+
+
+def encode(msg: object) -> bytes:
+    """The msgpack payload of a message object."""
+    if isinstance(msg, _m.Sense):
+        d = {
+            "k": "sense",
+            "tick": msg.tick,
+            "robots": list(msg.robot_ids),
+            "readings": _arr(msg.readings, "<f8"),
+            "trans": _arr(msg.translation_units, "<f8"),
+            "rot": _arr(msg.rotation_deg, "<f8"),
+            "xy": None if msg.xy is None else _arr(msg.xy, "<f8"),
+        }
+    elif isinstance(msg, _m.Act):
+        d = {
+            "k": "act",
+            "tick": msg.tick,
+            "robots": list(msg.robot_ids),
+            "cmd": _arr(msg.commands, "<f8"),
+            "eval": _arr(msg.evaluation, "<i8"),
+            "step": _arr(msg.step, "<i8"),
+            "done": _arr(msg.done, "u1"),
+        }
+    elif isinstance(msg, _m.EvalReport):
+        d = {
+            "k": "eval",
+            "robot": msg.robot_id,
+            "evaluation": msg.evaluation,
+            "tick": msg.tick,
+            "fitness": msg.fitness,
+            "parent_fitness": msg.parent_fitness,
+            "sigma": msg.sigma,
+            "outcome": msg.outcome,
+            "restarted": msg.restarted,
+            "restarts": msg.restarts,
+            "sms_count": msg.sms_count,
+        }
+    elif isinstance(msg, _m.TraceMessage):
+        d = {
+            "k": "trace",
+            "robot": msg.robot_id,
+            "evaluation": msg.evaluation,
+            "tick": msg.tick,
+            "cells": _arr(msg.fine_cells, "<u2"),
+            "end": [msg.end_xy[0], msg.end_xy[1], msg.end_heading_rad],
+            "goal_distance": msg.goal_distance_units,
+            "goal": msg.goal_reached,
+            "path": msg.path_units,
+        }
+    elif isinstance(msg, _m.SmsShare):
+        d = {"k": "sms", "robot": msg.robot_id, "evaluation": msg.evaluation, "table": msg.table}
+    elif isinstance(msg, _m.WorldSnapshot):
+        d = {
+            "k": "snapshot",
+            "tick": msg.tick,
+            "robots": list(msg.robot_ids),
+            "xy": _arr(msg.xy, "<f8"),
+            "heading": _arr(msg.heading_rad, "<f8"),
+        }
+    elif isinstance(msg, _m.WorldStatus):
+        d = {
+            "k": "status",
+            "tick": msg.tick,
+            "robots": list(msg.robot_ids),
+            "agents": list(msg.agents),
+            "ticks_per_s": msg.ticks_per_s,
+            "clock": msg.clock,
+            "drops": dict(msg.drops),
+        }
+    else:
+        raise TypeError(f"not a message: {type(msg).__name__}")
+    d["v"] = PROTOCOL_VERSION
+    return packb(d)
+
+
+def decode(
+    payload: bytes,
+    kind: str,
+    *,
+    robot_id: int | None = None,
+    robot_ids: tuple[int, ...] | None = None,
+) -> object:
+    """Decode a payload expected to be a message of `kind`.
+
+    `robot_id` (messages on ``robot/<id>/...`` keys) or `robot_ids` (an agent's registered
+    robots, for sense and act) must match what the message says.
+    """
+    try:
+        d = unpackb(bytes(payload))
+    except Exception as exc:  # msgpack raises many types on garbage
+        raise MessageError("undecodable", f"{kind}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(d, dict):
+        raise MessageError("wrong-type", f"{kind}: payload is {type(d).__name__}, not a map")
+    if d.get("v") != PROTOCOL_VERSION:
+        raise MessageError(
+            "wrong-version", f"{kind}: protocol version {d.get('v')!r}, expected {PROTOCOL_VERSION}"
+        )
+    if d.get("k") != kind:
+        raise MessageError("wrong-kind", f"expected a {kind} message, got {d.get('k')!r}")
+    try:
+        return _DECODERS[kind](d, robot_id, robot_ids)
+    except MessageError:
+        raise
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        raise MessageError("bad-field", f"{kind}: {type(exc).__name__}: {exc}") from None
+
+
+def _int(d: dict, key: str, lo: int = 0, hi: int = 2**62) -> int:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v < hi:
+        raise MessageError("bad-field", f"{key} must be an integer in [{lo}, {hi}), got {v!r}")
+    return v
+
+
+def _float(d: dict, key: str, *, allow_nan: bool = False) -> float:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise MessageError("bad-field", f"{key} must be a number, got {type(v).__name__}")
+    if not _math.isfinite(v) and not (allow_nan and _math.isnan(v)):
+        raise MessageError("non-finite", f"{key} is {v!r}")
+    return float(v)
+
+
+def _robots(d: dict, expected: tuple[int, ...] | None) -> tuple[int, ...]:
+    r = d["robots"]
+    if (
+        not isinstance(r, list)
+        or not 0 < len(r) <= MAX_ROBOTS_PER_MESSAGE
+        or not all(
+            isinstance(x, int) and not isinstance(x, bool) and 0 <= x < MAX_ROBOT_ID for x in r
+        )
+    ):
+        raise MessageError("bad-field", "robots must be a non-empty list of robot ids")
+    ids = tuple(r)
+    if expected is not None and ids != tuple(expected):
+        raise MessageError(
+            "wrong-robot",
+            f"message for robots {ids[:8]}..., the key's agent hosts {tuple(expected)[:8]}...",
+        )
+    return ids
+
+
+def _array(
+    d: dict,
+    key: str,
+    dtype: str,
+    shape: tuple[int, ...],
+    *,
+    finite: bool = True,
+    nan_ok: bool = False,
+) -> _np.ndarray:
+    raw = d[key]
+    if not isinstance(raw, bytes | bytearray):
+        raise MessageError("bad-field", f"{key} must be bytes")
+    size = _np.dtype(dtype).itemsize * int(_np.prod(shape))
+    if len(raw) != size:
+        raise MessageError(
+            "wrong-shape", f"{key} holds {len(raw)} bytes, expected {size} for shape {shape}"
+        )
+    a = _np.frombuffer(raw, dtype=dtype).reshape(shape).astype(_np.dtype(dtype).newbyteorder("="))
+    if finite and a.dtype.kind == "f":
+        bad = ~_np.isfinite(a)
+        if nan_ok:
+            bad &= ~_np.isnan(a)
+        if bad.any():
+            raise MessageError("non-finite", f"{key} has non-finite values")
+    return a
+
+
+def _robot(d: dict, expected: int | None) -> int:
+    rid = _int(d, "robot", 0, MAX_ROBOT_ID)
+    if expected is not None and rid != expected:
+        raise MessageError("wrong-robot", f"message for robot {rid} on robot {expected}'s key")
+    return rid
+
+
+def _sense(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Sense:
+    ids = _robots(d, rids)
+    k = len(ids)
+    xy = None if d["xy"] is None else _array(d, "xy", "<f8", (k, 2), nan_ok=True)
+    return _m.Sense(
+        _int(d, "tick"),
+        ids,
+        _array(d, "readings", "<f8", (k, 8)),
+        _array(d, "trans", "<f8", (k,)),
+        _array(d, "rot", "<f8", (k,)),
+        xy,
+    )
+
+
+def _act(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Act:
+    ids = _robots(d, rids)
+    k = len(ids)
+    return _m.Act(
+        _int(d, "tick"),
+        ids,
+        _array(d, "cmd", "<f8", (k, 2)),
+        _array(d, "eval", "<i8", (k,)),
+        _array(d, "step", "<i8", (k,)),
+        _array(d, "done", "u1", (k,)).astype(bool),
+    )
+
+
+def _eval(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.EvalReport:
+    outcome = d["outcome"]
+    if outcome not in ("first", "accepted", "rejected"):
+        raise MessageError("bad-field", f"outcome {outcome!r}")
+    if not isinstance(d["restarted"], bool):
+        raise MessageError("bad-field", "restarted must be a boolean")
+    return _m.EvalReport(
+        _robot(d, rid),
+        _int(d, "evaluation"),
+        _int(d, "tick"),
+        _float(d, "fitness"),
+        _float(d, "parent_fitness", allow_nan=True),
+        _float(d, "sigma"),
+        outcome,
+        d["restarted"],
+        _int(d, "restarts"),
+        _int(d, "sms_count", -1),
+    )
+
+
+def _trace(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.TraceMessage:
+    raw = d["cells"]
+    if not isinstance(raw, bytes) or len(raw) % 2:
+        raise MessageError("wrong-shape", "cells must be uint16 bytes")
+    cells = _array(d, "cells", "<u2", (len(raw) // 2,))
+    end = d["end"]
+    if not isinstance(end, list) or len(end) != 3:
+        raise MessageError("wrong-shape", "end must be [x, y, heading]")
+    x, y, h = (_float({"e": e}, "e") for e in end)
+    if not isinstance(d["goal"], bool):
+        raise MessageError("bad-field", "goal must be a boolean")
+    return _m.TraceMessage(
+        _robot(d, rid),
+        _int(d, "evaluation"),
+        _int(d, "tick"),
+        cells,
+        (x, y),
+        h,
+        _float(d, "goal_distance"),
+        d["goal"],
+        _float(d, "path"),
+    )
+
+
+def _sms(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.SmsShare:
+    if not isinstance(d["table"], bytes):
+        raise MessageError("bad-field", "table must be bytes")
+    return _m.SmsShare(_robot(d, rid), _int(d, "evaluation"), d["table"])
+
+
+def _snapshot(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.WorldSnapshot:
+    ids = _robots(d, None)
+    k = len(ids)
+    return _m.WorldSnapshot(
+        _int(d, "tick"), ids, _array(d, "xy", "<f8", (k, 2)), _array(d, "heading", "<f8", (k,))
+    )
+
+
+def _status(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.WorldStatus:
+    robots = tuple(d["robots"]) if d["robots"] else ()
+    if not all(isinstance(r, int) for r in robots):
+        raise MessageError("bad-field", "robots must be integers")
+    drops = d["drops"]
+    if not isinstance(drops, dict) or not all(isinstance(v, int) for v in drops.values()):
+        raise MessageError("bad-field", "drops must map kinds to counts")
+    agents = tuple(str(a) for a in d["agents"])
+    return _m.WorldStatus(
+        _int(d, "tick"),
+        robots,
+        agents,
+        _float(d, "ticks_per_s"),
+        str(d["clock"]),
+        {str(k): v for k, v in drops.items()},
+    )
+
+
+_DECODERS = {
+    "sense": _sense,
+    "act": _act,
+    "eval": _eval,
+    "trace": _trace,
+    "sms": _sms,
+    "snapshot": _snapshot,
+    "status": _status,
+}

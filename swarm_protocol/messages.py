@@ -63,3 +63,53 @@ class EvalReport:
     restarts: int
     sms_count: int  # -1 for fitnesses that do not cluster
     version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class TraceMessage:
+    """world -> observer, at the end of each evaluation of one robot: what the world saw."""
+
+    robot_id: int
+    evaluation: int
+    tick: int
+    fine_cells: np.ndarray  # uint16 ids of the fine visit grid (world_server.trace)
+    end_xy: tuple[float, float]
+    end_heading_rad: float
+    goal_distance_units: float
+    goal_reached: bool
+    path_units: float
+    version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class SmsShare:
+    """agent -> agents: a robot's discovery table, for inheritance ``swarm``."""
+
+    robot_id: int
+    evaluation: int
+    table: bytes  # robot_agent.sms_table.SmsTable.to_bytes()
+    version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class WorldSnapshot:
+    """world -> observer, every few ticks: where every robot is."""
+
+    tick: int
+    robot_ids: tuple[int, ...]
+    xy: np.ndarray  # (N, 2)
+    heading_rad: np.ndarray  # (N,)
+    version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class WorldStatus:
+    """world -> all, every second: membership, progress and dropped-message counters."""
+
+    tick: int
+    robot_ids: tuple[int, ...]
+    agents: tuple[str, ...]
+    ticks_per_s: float
+    clock: str
+    drops: dict[str, int]
+    version: int = PROTOCOL_VERSION

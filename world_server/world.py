@@ -85,6 +85,7 @@ class World:
         )
         self.xy = np.zeros((0, 2))
         self.heading_rad = np.zeros(0)
+        self._start_slot: dict[int, int] = {}
         self._limits = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
         self._heading_vec = np.zeros((0, 2))
 
@@ -111,20 +112,25 @@ class World:
         """Start position and heading of robot `idx` (distinct per robot in a shared arena)."""
         if self.mode == "isolated":
             return self._start_xy[0], self._start_heading
-        if idx >= len(self._start_xy):
+        slot = self._start_slot.get(idx, idx)
+        if slot >= len(self._start_xy):
             raise ValueError(
                 f"the {self.arena.name} arena has room for "
-                f"{len(self._start_xy)} robots at its start, not {idx + 1}"
+                f"{len(self._start_xy)} robots at its start, not {slot + 1}"
             )
-        return self._start_xy[idx], self._start_heading
+        return self._start_xy[slot], self._start_heading
 
-    def add_robot(self) -> int:
-        """Add a robot at its start pose; returns its index."""
+    def add_robot(self, *, start_slot: int | None = None) -> int:
+        """Add a robot at its start pose; returns its index. In a shared arena `start_slot`
+        picks its start position (by default its index), so a networked robot can keep the
+        same start whatever the order robots join in."""
         idx = (
             self.physics.capacity
             if self.physics.active.all()
             else int(np.flatnonzero(~self.physics.active)[0])
         )
+        if start_slot is not None:
+            self._start_slot[idx] = start_slot
         xy, heading = self.start_pose(idx)
         got = self.physics.add_robot(tuple(xy))
         assert got == idx

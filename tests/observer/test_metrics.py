@@ -7,10 +7,16 @@ from observer.metrics import MetricsConfig, goal_stats, mean_std, patrolling, se
 from world_server.arena import parse_arena
 from world_server.trace import VisitTracker, coarsen
 
-SQUARE = parse_arena({
-    "name": "square", "bounds": [0, 0, 80, 80],
-    "walls": [[0, 0, 80, 0], [80, 0, 80, 80], [80, 80, 0, 80], [0, 80, 0, 0]],
-    "start": {"x": 4, "y": 4}, "goal": {"x": 76, "y": 76}}, source="square")
+SQUARE = parse_arena(
+    {
+        "name": "square",
+        "bounds": [0, 0, 80, 80],
+        "walls": [[0, 0, 80, 0], [80, 0, 80, 80], [80, 80, 0, 80], [0, 80, 0, 0]],
+        "start": {"x": 4, "y": 4},
+        "goal": {"x": 76, "y": 76},
+    },
+    source="square",
+)
 
 
 def _track(paths):
@@ -38,10 +44,16 @@ def test_patrolling_counts_individuals_not_steps():
 
 
 def test_cells_outside_the_outer_wall_do_not_count():
-    tri = parse_arena({"name": "tri", "bounds": [0, 0, 80, 80],
-                       "walls": [[0, 0, 80, 0], [80, 0, 0, 80], [0, 80, 0, 0]],
-                       "start": {"x": 10, "y": 10}, "goal": {"x": 20, "y": 20}},
-                      source="tri")
+    tri = parse_arena(
+        {
+            "name": "tri",
+            "bounds": [0, 0, 80, 80],
+            "walls": [[0, 0, 80, 0], [80, 0, 0, 80], [0, 80, 0, 0]],
+            "start": {"x": 10, "y": 10},
+            "goal": {"x": 20, "y": 20},
+        },
+        source="tri",
+    )
     grid = tri.grid(8)
     assert grid.n_inside == 45  # cells whose centre lies under the diagonal x + y < 80
     counts = np.zeros(grid.n_cells, dtype=int)

@@ -1,0 +1,404 @@
+"""``python -m experiments swarm N``: start a swarm, supervise it, stop it, leave a run dir.
+
+What ``deploy/launch_swarm.sh N`` runs after building ``.venv``. It writes the run directory
+(``config.toml`` with everything needed to rerun it), starts the world server (the Zenoh
+router, on a free loopback port unless ``--listen`` says otherwise), the observer and N
+agent processes of K robots each (``--robots-per-agent``), waits until every robot has
+joined, and then supervises: an agent that crashes is started again and resumes from its
+checkpoint (``--restart on-failure``, the default). The run ends when every robot has completed
+its evaluations, or on Ctrl-C; then every child process this launcher started, and only
+those, is stopped by pid. The exit status says whether the run completed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from experiments.config import ExperimentConfig, load_config, to_toml
+from experiments.provenance import meta_table
+from robot_agent.fitness import FITNESSES
+from swarm_protocol import codec
+from swarm_protocol import node as znode
+from swarm_protocol.errors import ConfigError, MessageError
+from swarm_protocol.keys import Keys
+
+EXTRA_TABLES = ("swarm", "meta")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "swarm",
+        help="launch a networked swarm (deploy/launch_swarm.sh)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("agents", type=int, help="N, the number of agent processes")
+    p.add_argument("--arena", default=None, help="hard (default), medium or an arena file")
+    p.add_argument("--fitness", default=None, choices=sorted(FITNESSES), help="default curiosity")
+    p.add_argument("--mode", choices=("shared", "isolated"), default=None, help="default shared")
+    p.add_argument(
+        "--protocol", choices=("paper", "embodied"), default=None, help="default embodied"
+    )
+    p.add_argument(
+        "--clock", choices=("lockstep", "realtime"), default=None, help="default lockstep"
+    )
+    p.add_argument(
+        "--inherit",
+        choices=("lineage", "robot", "swarm"),
+        default=None,
+        help="discovery inheritance (default lineage)",
+    )
+    p.add_argument("--robots-per-agent", type=int, default=None, help="K (default 1)")
+    p.add_argument("--evaluations", type=int, default=None, help="per robot (default 20)")
+    p.add_argument("--steps", type=int, default=None, help="T (default 500)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--config", type=Path, default=None, help="TOML overriding model numbers")
+    p.add_argument("--out", type=Path, default=None, help="run directory (runs/swarm-<date>)")
+    p.add_argument("--restart", choices=("on-failure", "never"), default="on-failure")
+    p.add_argument("--max-restarts", type=int, default=20, help="per agent")
+    p.add_argument(
+        "--listen",
+        default=None,
+        help="world endpoint (default: a free loopback port); agents on other hosts connect to it",
+    )
+    p.add_argument("--rate", type=float, default=50.0, help="realtime ticks per second")
+    p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds")
+    p.add_argument("--force", action="store_true", help="overwrite a different run")
+    p.set_defaults(run=run)
+
+
+@dataclass
+class Child:
+    name: str
+    cmd: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    finished: bool = False
+    history: list[int] = field(default_factory=list)
+
+    def start(self) -> None:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(self.log, "ab")  # noqa: SIM115 - the child owns it; closed when it exits
+        self.proc = subprocess.Popen(
+            self.cmd,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        fh.close()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
+    cfg, extras = load_config(args.config, extra_sections=EXTRA_TABLES)
+    saved = extras.get("swarm", {})
+    pick = lambda name, default: (
+        getattr(args, name) if getattr(args, name) is not None else saved.get(name, default)
+    )  # noqa: E731
+    swarm = {
+        "agents": args.agents,
+        "fitness": pick("fitness", "curiosity"),
+        "clock": pick("clock", "lockstep"),
+        "robots_per_agent": pick("robots_per_agent", 1),
+    }
+    run_defaults = {"evaluations": 20, "steps": 500, "protocol": "embodied"}
+    if args.config is None or "run" not in tomllib.loads(args.config.read_text()):
+        cfg = cfg.replace("run", **run_defaults)
+        cfg = cfg.replace("world", mode="shared")
+    cfg = cfg.replace(
+        "run",
+        evaluations=args.evaluations,
+        steps=args.steps,
+        seed=args.seed,
+        protocol=args.protocol,
+    )
+    cfg = cfg.replace("world", arena=args.arena, mode=args.mode)
+    if args.inherit:
+        disc = cfg.fitness.discovery
+        import dataclasses
+
+        cfg = dataclasses.replace(
+            cfg,
+            fitness=dataclasses.replace(
+                cfg.fitness, discovery=dataclasses.replace(disc, inherit=args.inherit)
+            ),
+        )
+    if args.agents < 1 or swarm["robots_per_agent"] < 1:
+        raise ConfigError("N and --robots-per-agent must be >= 1")
+    if swarm["fitness"] not in FITNESSES:
+        raise ConfigError(f"unknown fitness {swarm['fitness']!r}")
+    return cfg, swarm
+
+
+def prepare(out: Path, cfg: ExperimentConfig, swarm: dict, force: bool) -> bool:
+    path = out / "config.toml"
+    if path.exists():
+        old = tomllib.loads(path.read_text())
+        old.pop("meta", None)
+        if old == tomllib.loads(to_toml(cfg, swarm=swarm)):
+            return True
+        if not force:
+            raise ConfigError(f"{out} holds a different run; choose another --out or --force")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    n = swarm["agents"] * swarm["robots_per_agent"]
+    path.write_text(to_toml(cfg, swarm=swarm, meta=meta_table(cfg.run.seed, n)))
+    return False
+
+
+def wait_ready(child: Child, word: str, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if child.log.exists() and word.encode() in child.log.read_bytes():
+            return
+        if not child.alive:
+            raise RuntimeError(
+                f"{child.name} exited ({child.proc.returncode}) before it was "
+                f"ready; see {child.log}"
+            )
+        time.sleep(0.05)
+    raise RuntimeError(f"{child.name} not ready after {timeout_s:.0f} s; see {child.log}")
+
+
+def stop_all(children: list[Child], grace_s: float = 10.0) -> None:
+    """SIGINT, then SIGKILL after `grace_s`, to the children this launcher started."""
+    running = [c for c in children if c.alive]
+    for c in running:
+        with _suppress():
+            os.kill(c.proc.pid, signal.SIGINT)
+    deadline = time.monotonic() + grace_s
+    for c in running:
+        try:
+            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            with _suppress():
+                os.kill(c.proc.pid, signal.SIGKILL)
+            c.proc.wait(timeout=10)
+
+
+class _suppress:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> bool:
+        return exc[0] is not None and issubclass(exc[0], ProcessLookupError)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, swarm = resolve(args)
+    out = args.out or Path("runs") / time.strftime("swarm-%Y%m%d-%H%M%S")
+    resumed = prepare(out, cfg, swarm, args.force)
+    run_id = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in out.name)[:64]
+    endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+    py = sys.executable
+    config = str(out / "config.toml")
+    k, n = swarm["robots_per_agent"], swarm["agents"]
+    logs = out / "logs"
+    uses_position = FITNESSES[swarm["fitness"]][0].uses_position
+    world = Child(
+        "world",
+        [
+            py,
+            "-m",
+            "world_server",
+            "--run-id",
+            run_id,
+            "--config",
+            config,
+            "--clock",
+            swarm["clock"],
+            "--rate",
+            str(args.rate),
+            "--listen",
+            endpoint,
+            *(["--send-position"] if uses_position else []),
+        ],
+        logs / "world.log",
+    )
+    observer = Child(
+        "observer",
+        [
+            py,
+            "-m",
+            "observer",
+            "--run-id",
+            run_id,
+            "--out",
+            str(out),
+            "--config",
+            config,
+            "--robots",
+            str(n * k),
+            "--connect",
+            endpoint,
+        ],
+        logs / "observer.log",
+    )
+    agents = [
+        Child(
+            f"agent-{i * k}",
+            [
+                py,
+                "-m",
+                "robot_agent",
+                "--run-id",
+                run_id,
+                "--robot-id",
+                str(i * k),
+                "--robots",
+                str(k),
+                "--fitness",
+                swarm["fitness"],
+                "--config",
+                config,
+                "--checkpoint-dir",
+                str(out / "checkpoints"),
+                "--connect",
+                endpoint,
+            ],
+            logs / f"agent-{i * k}.log",
+        )
+        for i in range(n)
+    ]
+    children = [world, observer, *agents]
+    print(
+        f"{'resuming' if resumed else 'starting'} {out}: {n} agents x {k} robots, "
+        f"{cfg.world.arena} ({cfg.world.mode}), {swarm['fitness']}, {cfg.run.protocol}, "
+        f"{swarm['clock']}, {cfg.run.evaluations} evaluations x {cfg.run.steps} steps",
+        file=sys.stderr,
+    )
+    stop_requested = {"flag": False}
+    previous = signal.signal(signal.SIGINT, lambda s, f: stop_requested.update(flag=True))
+    signal.signal(signal.SIGTERM, lambda s, f: stop_requested.update(flag=True))
+    complete = False
+    try:
+        world.start()
+        wait_ready(world, "READY", args.startup_timeout)
+        observer.start()
+        wait_ready(observer, "READY", args.startup_timeout)
+        for a in agents:
+            a.start()
+        complete = supervise(
+            children,
+            agents,
+            observer,
+            out,
+            run_id,
+            endpoint,
+            n * k,
+            cfg.run.evaluations,
+            args,
+            stop_requested,
+        )
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+    finally:
+        stop_all([*agents, observer, world])
+        signal.signal(signal.SIGINT, previous)
+    state = "complete" if complete else "INCOMPLETE"
+    print(f"run {state}: {out}", file=sys.stderr)
+    print(f"  results: {out}/evaluations.csv, {out}/summary.json", file=sys.stderr)
+    print(f"  view:    rerun {out}/recording*.rrd", file=sys.stderr)
+    print(out)
+    return 0 if complete else 1
+
+
+def supervise(
+    children: list[Child],
+    agents: list[Child],
+    observer: Child,
+    out: Path,
+    run_id: str,
+    endpoint: str,
+    robots: int,
+    evaluations: int,
+    args: argparse.Namespace,
+    stop_requested: dict,
+) -> bool:
+    """Run until every agent finished and the observer wrote its summary; True if complete."""
+    status_q: queue.SimpleQueue = queue.SimpleQueue()
+    session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
+    try:
+        sub = session.declare_subscriber(
+            Keys(run_id).status, lambda s: status_q.put(s.payload.to_bytes())
+        )
+        joined_by = time.monotonic() + args.startup_timeout
+        all_joined = False
+        last_print = 0.0
+        status = None
+        while not stop_requested["flag"]:
+            while True:
+                try:
+                    status = codec.decode(status_q.get_nowait(), "status")
+                except queue.Empty:
+                    break
+                except MessageError:
+                    continue
+            if status is not None and not all_joined and len(status.robot_ids) >= robots:
+                all_joined = True
+                print(f"all {robots} robots joined at tick {status.tick}", file=sys.stderr)
+            if not all_joined and time.monotonic() > joined_by:
+                raise RuntimeError(
+                    f"only {0 if status is None else len(status.robot_ids)} of "
+                    f"{robots} robots joined within {args.startup_timeout} s"
+                )
+            for a in agents:
+                if a.finished or a.alive:
+                    continue
+                code = a.proc.returncode
+                a.history.append(code)
+                if code == 0:
+                    a.finished = True
+                elif args.restart == "on-failure" and a.restarts < args.max_restarts:
+                    a.restarts += 1
+                    print(f"{a.name} exited with {code}; restart {a.restarts}", file=sys.stderr)
+                    a.start()
+                else:
+                    raise RuntimeError(f"{a.name} exited with {code}; see {a.log}")
+            if not children[0].alive:
+                raise RuntimeError(f"the world server exited; see {children[0].log}")
+            if not observer.alive:  # it leaves once every robot's evaluations are written
+                deadline = time.monotonic() + 30
+                for a in agents:
+                    if a.alive:
+                        try:
+                            a.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                        except subprocess.TimeoutExpired:
+                            continue
+                    a.finished = a.finished or a.proc.returncode == 0
+                return observer.proc.returncode == 0 and all(a.finished for a in agents)
+            if time.monotonic() - last_print > 5 and status is not None:
+                last_print = time.monotonic()
+                done = sum(a.finished for a in agents)
+                print(
+                    f"tick {status.tick}: {len(status.robot_ids)} robots, "
+                    f"{status.ticks_per_s:.0f} ticks/s, {done}/{len(agents)} agents done",
+                    file=sys.stderr,
+                )
+            time.sleep(0.1)
+        return False
+    finally:
+        sub.undeclare()
+        session.close()

@@ -1,0 +1,5 @@
+import sys
+
+from observer.node import main
+
+sys.exit(main())

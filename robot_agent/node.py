@@ -1,0 +1,266 @@
+"""A robot agent process: K robots' brains (robots I .. I+K-1) answering the world's senses.
+
+Per received `Sense`: the `AgentBatch` answers with an `Act`, published at once; evaluations
+that ended are checkpointed (atomically, with their unpublished reports) and then reported.
+A restarted agent resumes from its checkpoints and publishes the last reports again (the
+observer keeps one row per robot and evaluation). Discovery robots with ``inherit = "swarm"``
+publish their table every ``share_every`` evaluations and merge the tables others publish.
+The liveliness token (lease 1 s) names the robots this agent hosts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import queue
+import signal
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from robot_agent.agent import AgentBatch, AgentConfig, robot_seed
+from robot_agent.fitness import FITNESSES
+from robot_agent.fitness.discovery import DiscoveryFitness
+from robot_agent.sms_table import SmsTable
+from swarm_protocol import codec
+from swarm_protocol import node as znode
+from swarm_protocol.config import RunConfig, build, load_toml
+from swarm_protocol.errors import MessageError, SwarmError
+from swarm_protocol.files import write_atomic
+from swarm_protocol.keys import Keys, check_id
+from swarm_protocol.messages import EvalReport, Sense, SmsShare
+from swarm_protocol.robot import RobotConfig
+
+log = logging.getLogger("robot_agent")
+LEASE_MS = 1000
+
+
+class AgentNode:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        agent: AgentBatch,
+        *,
+        agent_id: str,
+        checkpoint_dir: Path | None,
+    ) -> None:
+        self.session, self.keys, self.agent = session, keys, agent
+        self.agent_id = agent_id
+        self.checkpoint_dir = checkpoint_dir
+        self.stopping = False
+        self.drops: dict[str, int] = {}
+        self.outbox: dict[int, list[EvalReport]] = {}
+        self._sms_in: queue.SimpleQueue = queue.SimpleQueue()
+        ids = agent.robot_ids
+        self._act_pub = session.declare_publisher(
+            keys.act(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._eval_pubs = {r: session.declare_publisher(keys.eval(r)) for r in ids}
+        self._sense_sub = session.declare_subscriber(
+            keys.sense(agent_id), zenoh.handlers.FifoChannel(256)
+        )
+        self._discovery = [
+            g
+            for g in agent.groups
+            if isinstance(g.fitness, DiscoveryFitness) and g.fitness.config.inherit == "swarm"
+        ]
+        self._sms_pubs = {}
+        self._sms_sub = None
+        if self._discovery:
+            self._sms_pubs = {
+                int(ids[r]): session.declare_publisher(keys.sms(ids[r]))
+                for g in self._discovery
+                for r in g.rows
+            }
+            self._sms_sub = session.declare_subscriber(keys.all_sms, self._on_sms)
+        self._token = None
+
+    def _on_sms(self, sample: zenoh.Sample) -> None:
+        self._sms_in.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _drop(self, err: MessageError) -> None:
+        if err.kind not in self.drops:
+            log.warning("dropping a bad message (%s): %s", err.kind, err.detail)
+        self.drops[err.kind] = self.drops.get(err.kind, 0) + 1
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def _path(self, robot_id: int) -> Path:
+        return self.checkpoint_dir / f"robot-{robot_id}.ckpt"
+
+    def resume(self) -> None:
+        if self.checkpoint_dir is None:
+            return
+        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        for row, rid in enumerate(self.agent.robot_ids):
+            path = self._path(rid)
+            if not path.exists():
+                continue
+            saved = codec.unpackb(path.read_bytes())
+            self.agent.set_state(row, saved["agent"])
+            self.outbox[rid] = [EvalReport(**r) for r in saved["reports"]]
+            log.info("robot %d resumes at evaluation %d", rid, int(self.agent.evaluation[row]))
+
+    def _checkpoint(self, reports: list[EvalReport]) -> None:
+        by_robot: dict[int, list[EvalReport]] = {}
+        for r in reports:
+            by_robot.setdefault(r.robot_id, []).append(r)
+        for rid, reps in by_robot.items():
+            self.outbox[rid] = reps
+            if self.checkpoint_dir is None:
+                continue
+            row = self.agent.robot_ids.index(rid)
+            state = {"agent": self.agent.get_state(row), "reports": [r.__dict__ for r in reps]}
+            write_atomic(self._path(rid), codec.packb(state))
+
+    def _publish_outbox(self) -> None:
+        for rid, reps in self.outbox.items():
+            for r in reps:
+                self._eval_pubs[rid].put(codec.encode(r))
+        self.outbox = {}
+
+    # -- swarm sharing of discovery tables ------------------------------------------------------
+    def _share(self, reports: list[EvalReport]) -> None:
+        if not self._discovery:
+            return
+        own = set(self.agent.robot_ids)
+        while True:
+            try:
+                key, payload = self._sms_in.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                rid = self.keys.robot_of(key, "sms")
+                if rid in own:
+                    continue
+                msg = codec.decode(payload, "sms", robot_id=rid)
+                table = SmsTable.from_bytes(msg.table)
+            except (MessageError, ValueError) as err:
+                self._drop(
+                    err
+                    if isinstance(err, MessageError)
+                    else MessageError("bad-sms-table", str(err))
+                )
+                continue
+            for g in self._discovery:
+                for r in range(len(g.rows)):
+                    if table.dim == g.fitness.context.sms_dim:
+                        g.fitness.absorb(r, table)
+        every = self._discovery[0].fitness.config.share_every
+        for rep in reports:
+            if (rep.evaluation + 1) % every:
+                continue
+            for g in self._discovery:
+                for r, row in enumerate(g.rows):
+                    rid = self.agent.robot_ids[row]
+                    if rid == rep.robot_id:
+                        msg = SmsShare(rid, rep.evaluation, g.fitness.tables[r].to_bytes())
+                        self._sms_pubs[rid].put(codec.encode(msg))
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def serve(self) -> None:
+        robots = self.agent.robot_ids
+        self._token = self.session.liveliness().declare_token(
+            self.keys.agent_alive(self.agent_id, robots)
+        )
+        self._publish_outbox()
+        while not self.stopping:
+            try:
+                sample = self._sense_sub.recv()
+            except zenoh.ZError:
+                return  # the session was closed: we are stopping
+            try:
+                sense = codec.decode(sample.payload.to_bytes(), "sense", robot_ids=robots)
+            except MessageError as err:
+                self._drop(err)
+                continue
+            assert isinstance(sense, Sense)
+            act, reports = self.agent.act(sense)
+            self._act_pub.put(codec.encode(act))
+            if reports:
+                self._checkpoint(reports)
+                self._publish_outbox()
+                self._share(reports)
+            if act.done.all():
+                log.info(
+                    "robots %s finished their %d evaluations",
+                    list(robots),
+                    self.agent.config.evaluations,
+                )
+                time.sleep(0.2)  # let the last act and reports leave
+                return
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m robot_agent",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--robot-id", type=int, required=True, help="the first robot hosted")
+    p.add_argument("--robots", type=int, default=1, help="K robots: robot-id .. robot-id+K-1")
+    p.add_argument("--fitness", required=True, choices=sorted(FITNESSES))
+    p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
+    p.add_argument("--checkpoint-dir", type=Path, default=None)
+    p.add_argument("--agent-id", default=None, help="default: agent-<robot-id>")
+    p.add_argument("--log-level", default="INFO")
+    znode.add_arguments(p, role="client")
+    args = p.parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level,
+        stream=sys.stderr,
+        format=f"%(asctime)s agent-{args.robot_id} %(levelname)s %(message)s",
+    )
+    try:
+        data = load_toml(args.config) if args.config else {}
+        where = str(args.config or "defaults")
+        run = build(RunConfig, data.get("run"), where=where, table=("run",))
+        robot = build(RobotConfig, data.get("robot"), where=where, table=("robot",))
+        sections = {k: data[k] for k in ("controller", "evolution", "fitness") if k in data}
+        cfg = build(
+            AgentConfig,
+            {"evaluations": run.evaluations, "steps": run.steps, **sections},
+            where=where,
+        )
+        if args.robots < 1 or args.robot_id < 0:
+            raise ValueError("--robots must be >= 1 and --robot-id >= 0")
+        ids = list(range(args.robot_id, args.robot_id + args.robots))
+        agent_id = check_id(args.agent_id or f"agent-{args.robot_id}", "agent id")
+        agent = AgentBatch(
+            ids,
+            [args.fitness] * len(ids),
+            [robot_seed(run.seed, r) for r in ids],
+            config=cfg,
+            robot=robot,
+        )
+        keys = Keys(args.run_id)
+        session = znode.open_session(
+            znode.options_from_args(args, role="client", lease_ms=LEASE_MS)
+        )
+    except (SwarmError, ValueError, ConnectionError) as exc:
+        print(f"robot_agent: {exc}", file=sys.stderr)
+        return 2
+    try:
+        node = AgentNode(
+            session, keys, agent, agent_id=agent_id, checkpoint_dir=args.checkpoint_dir
+        )
+        node.resume()
+        if agent.done.all():
+            log.info("robots %s had already finished", ids)
+            return 0
+
+        def stop(signum: int, frame: object) -> None:
+            node.stopping = True
+            session.close()  # unblocks recv()
+
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+        node.serve()
+        return 0 if agent.done.all() else 1
+    finally:
+        with contextlib.suppress(zenoh.ZError):  # already closed by the signal handler
+            session.close()

@@ -1,0 +1,5 @@
+import sys
+
+from world_server.node import main
+
+sys.exit(main())

@@ -1,0 +1,455 @@
+"""The world server: one World on the network, its lockstep or realtime clock, membership.
+
+Loop of the ``lockstep`` clock (DESIGN.md section 5), per tick t:
+
+1. membership changes are applied: an agent's liveliness token adds its robots (at their
+   start poses), its disappearance removes them;
+2. a batched `Sense` goes to every agent of the barrier;
+3. the world waits for every agent's `Act` of tick t, or ``--act-timeout`` (1 s): an agent that
+   misses it leaves the barrier (its robots stand still) until its late act arrives;
+4. the world steps; robots whose act was an evaluation's last step get their `TraceMessage`
+   published and, under protocol ``paper``, are put back at their start pose.
+
+The ``realtime`` clock ticks at ``--rate`` and applies each robot's latest command instead of
+waiting. Malformed or foreign messages are dropped, counted by kind and logged once per kind;
+the counters are in the `WorldStatus` published every second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from swarm_protocol import codec
+from swarm_protocol import node as znode
+from swarm_protocol.config import RunConfig, build, load_toml
+from swarm_protocol.errors import MessageError, SwarmError
+from swarm_protocol.keys import Keys
+from swarm_protocol.messages import Act, Sense, TraceMessage, WorldSnapshot, WorldStatus
+from swarm_protocol.robot import RobotConfig
+from world_server.trace import VisitTracker
+from world_server.world import World, WorldConfig
+
+log = logging.getLogger("world_server")
+
+
+@dataclass
+class Member:
+    """An agent in the run: its robots and their world indices."""
+
+    agent_id: str
+    robot_ids: tuple[int, ...]
+    index: np.ndarray
+    publisher: zenoh.Publisher
+    in_barrier: bool = True
+    step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    evaluation: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    done: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+class Drops:
+    """Dropped messages, counted by kind; each kind is logged once."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+    def add(self, err: MessageError) -> None:
+        first = err.kind not in self.counts
+        self.counts[err.kind] = self.counts.get(err.kind, 0) + 1
+        if first:
+            log.warning(
+                "dropping a bad message (%s); further ones of this kind are counted silently: %s",
+                err.kind,
+                err.detail,
+            )
+
+
+class WorldNode:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        world: World,
+        run: RunConfig,
+        *,
+        clock: str = "lockstep",
+        rate_hz: float = 50.0,
+        act_timeout_s: float = 1.0,
+        send_position: bool = False,
+        snapshot_every: int = 10,
+        goal_radius_units: float = 20.0,
+    ) -> None:
+        self.session, self.keys, self.world, self.run = session, keys, world, run
+        self.clock, self.rate_hz, self.act_timeout_s = clock, rate_hz, act_timeout_s
+        self.send_position = send_position
+        self.snapshot_every = snapshot_every
+        self.tracker = VisitTracker(world.arena, 0, goal_radius_units=goal_radius_units)
+        self.members: dict[str, Member] = {}
+        self.robot_index: dict[int, int] = {}
+        self.drops = Drops()
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.tick = 0
+        self.stopping = False
+        k = self.keys
+        self._trans = np.zeros(0)
+        self._rot = np.zeros(0)
+        self._readings = np.zeros((0, 8))
+        self._commands = np.zeros((0, 2))
+        self._token = session.liveliness().declare_token(k.world_alive)
+        self._acts = session.declare_subscriber(k.all_acts, self._on_act)
+        self._alive = session.liveliness().declare_subscriber(
+            k.all_agents_alive, self._on_alive, history=True
+        )
+        self._status_pub = session.declare_publisher(k.status)
+        self._snapshot_pub = session.declare_publisher(
+            k.snapshot, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._trace_pubs: dict[int, zenoh.Publisher] = {}
+        self._ticks_at_status = 0
+        self._status_time = time.monotonic()
+
+    # -- callbacks only enqueue -----------------------------------------------------------------
+    def _on_act(self, sample: zenoh.Sample) -> None:
+        self.events.put(("act", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        self.events.put(("alive", sample.kind, str(sample.key_expr)))
+
+    # -- membership -----------------------------------------------------------------------------
+    def _join(self, key: str) -> None:
+        try:
+            agent_id, robots = self.keys.parse_agent_alive(key)
+        except MessageError as err:
+            self.drops.add(err)
+            return
+        if agent_id in self.members:
+            self._leave(agent_id)  # a restarted agent: place its robots again
+        taken = [r for r in robots if r in self.robot_index]
+        if taken:
+            self.drops.add(
+                MessageError(
+                    "robot-taken",
+                    f"{agent_id} claims robots {taken}, already hosted by another agent",
+                )
+            )
+            return
+        index = np.array([self.world.add_robot(start_slot=r) for r in robots], dtype=np.int64)
+        self._grow()
+        for r, i in zip(robots, index, strict=True):
+            self.robot_index[r] = int(i)
+            self.tracker.clear(int(i))
+        pub = self.session.declare_publisher(
+            self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        k = len(robots)
+        self.members[agent_id] = Member(
+            agent_id,
+            robots,
+            index,
+            pub,
+            True,
+            np.zeros(k, np.int64),
+            np.zeros(k, np.int64),
+            np.zeros(k, bool),
+        )
+        self._trans[index] = 0.0
+        self._rot[index] = 0.0
+        self._readings[index] = self.world.sense()[index]
+        log.info("agent %s joined with robots %s", agent_id, list(robots))
+
+    def _leave(self, agent_id: str) -> None:
+        m = self.members.pop(agent_id, None)
+        if m is None:
+            return
+        for r, i in zip(m.robot_ids, m.index, strict=True):
+            self.world.remove_robot(int(i))
+            self.robot_index.pop(r, None)
+        m.publisher.undeclare()
+        log.info("agent %s left (robots %s)", agent_id, list(m.robot_ids))
+
+    def _grow(self) -> None:
+        n = self.world.capacity
+        if len(self._trans) < n:
+            extra = n - len(self._trans)
+            self._trans = np.concatenate([self._trans, np.zeros(extra)])
+            self._rot = np.concatenate([self._rot, np.zeros(extra)])
+            self._readings = np.vstack([self._readings, np.ones((extra, 8))])
+            self._commands = np.vstack([self._commands, np.zeros((extra, 2))])
+            self.tracker.resize(n)
+
+    def _handle(self, event: tuple, *, waiting: set[str] | None = None) -> None:
+        kind = event[0]
+        if kind == "alive":
+            _, sample_kind, key = event
+            if sample_kind == zenoh.SampleKind.PUT:
+                self._join(key)
+            else:
+                try:
+                    agent_id, _ = self.keys.parse_agent_alive(key)
+                except MessageError as err:
+                    self.drops.add(err)
+                    return
+                self._leave(agent_id)
+                if waiting is not None:
+                    waiting.discard(agent_id)
+        elif kind == "act":
+            self._on_act_payload(event[1], event[2], waiting)
+
+    def _on_act_payload(self, key: str, payload: bytes, waiting: set[str] | None) -> None:
+        try:
+            agent_id = self.keys.agent_of(key, "act")
+            member = self.members.get(agent_id)
+            if member is None:
+                raise MessageError("unknown-agent", f"act from {agent_id}, not a member")
+            act = codec.decode(payload, "act", robot_ids=member.robot_ids)
+        except MessageError as err:
+            self.drops.add(err)
+            return
+        assert isinstance(act, Act)
+        if self.clock == "lockstep" and act.tick != self.tick:
+            if not member.in_barrier:
+                member.in_barrier = True  # a late agent catches up: back at the next tick
+                log.info("agent %s is back in the barrier", agent_id)
+            else:
+                self.drops.add(
+                    MessageError(
+                        "stale-act", f"act of tick {act.tick} from {agent_id} at tick {self.tick}"
+                    )
+                )
+            return
+        self._commands[member.index] = act.commands
+        member.step, member.evaluation, member.done = act.step, act.evaluation, act.done
+        if waiting is not None:
+            waiting.discard(agent_id)
+
+    # -- the clock -----------------------------------------------------------------------------
+    def serve(self) -> None:
+        self._wait_for_members()
+        period = 1.0 / self.rate_hz
+        next_tick = time.monotonic()
+        while not self.stopping:
+            self._drain()
+            if not self.members:
+                self._wait_for_members()
+                continue
+            self._send_senses()
+            if self.clock == "lockstep":
+                self._collect_acts()
+            else:
+                next_tick += period
+                while (remaining := next_tick - time.monotonic()) > 0 and not self.stopping:
+                    try:
+                        self._handle(self.events.get(timeout=remaining))
+                    except queue.Empty:
+                        break
+            self._step()
+            self._publish_status()
+
+    def _wait_for_members(self) -> None:
+        while not self.members and not self.stopping:
+            try:
+                self._handle(self.events.get(timeout=0.2))
+            except queue.Empty:
+                self._publish_status()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                self._handle(self.events.get_nowait())
+            except queue.Empty:
+                return
+
+    def _send_senses(self) -> None:
+        for m in self.members.values():
+            if self.clock == "lockstep" and not m.in_barrier:
+                continue
+            xy = self.world.xy[m.index] if self.send_position else None
+            sense = Sense(
+                self.tick,
+                m.robot_ids,
+                self._readings[m.index],
+                self._trans[m.index],
+                self._rot[m.index],
+                xy,
+            )
+            m.publisher.put(codec.encode(sense))
+
+    def _collect_acts(self) -> None:
+        waiting = {a for a, m in self.members.items() if m.in_barrier}
+        self._commands[:] = 0.0
+        deadline = time.monotonic() + self.act_timeout_s
+        while waiting and not self.stopping:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                for agent_id in waiting:
+                    member = self.members.get(agent_id)
+                    if member is not None:
+                        member.in_barrier = False
+                        log.warning(
+                            "agent %s missed tick %d: out of the barrier until it answers",
+                            agent_id,
+                            self.tick,
+                        )
+                return
+            try:
+                self._handle(self.events.get(timeout=remaining), waiting=waiting)
+            except queue.Empty:
+                continue
+
+    def _step(self) -> None:
+        if self.world.capacity == 0 or not self.world.active.any():
+            self.tick += 1
+            return
+        res = self.world.step(self._commands)
+        self.tracker.record(np.nan_to_num(res.xy), np.nan_to_num(res.translation_units))
+        readings = res.readings
+        resets = []
+        for m in list(self.members.values()):
+            ends = np.flatnonzero((m.step == self.run.steps - 1) & ~m.done & m.in_barrier)
+            for j in ends:
+                i = int(m.index[j])
+                trace = self.tracker.finish(i, res.xy[i], res.heading_rad[i])
+                msg = TraceMessage(
+                    m.robot_ids[j],
+                    int(m.evaluation[j]),
+                    self.tick,
+                    trace.fine_cells,
+                    trace.end_xy,
+                    trace.end_heading_rad,
+                    trace.goal_distance_units,
+                    trace.goal_reached,
+                    trace.path_units,
+                )
+                self._trace_pub(m.robot_ids[j]).put(codec.encode(msg))
+                resets.append(i)
+            if len(ends):  # handled: a stalled agent's old act must not end it twice
+                m.step = m.step.copy()
+                m.step[ends] = -1
+        if resets and self.run.protocol == "paper":
+            self.world.reset(resets)
+            readings = self.world.sense()
+        self._readings = np.where(np.isnan(readings), 1.0, readings)
+        self._trans = np.nan_to_num(res.translation_units)
+        self._rot = np.nan_to_num(res.rotation_deg)
+        if self.snapshot_every and self.tick % self.snapshot_every == 0:
+            self._publish_snapshot()
+        self.tick += 1
+
+    def _trace_pub(self, robot_id: int) -> zenoh.Publisher:
+        pub = self._trace_pubs.get(robot_id)
+        if pub is None:
+            pub = self.session.declare_publisher(self.keys.trace(robot_id))
+            self._trace_pubs[robot_id] = pub
+        return pub
+
+    def _publish_snapshot(self) -> None:
+        ids = tuple(sorted(self.robot_index))
+        if not ids:
+            return
+        idx = np.array([self.robot_index[r] for r in ids])
+        snap = WorldSnapshot(self.tick, ids, self.world.xy[idx], self.world.heading_rad[idx])
+        self._snapshot_pub.put(codec.encode(snap))
+
+    def _publish_status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._status_time < 1.0:
+            return
+        rate = (self.tick - self._ticks_at_status) / max(now - self._status_time, 1e-9)
+        self._ticks_at_status, self._status_time = self.tick, now
+        status = WorldStatus(
+            self.tick,
+            tuple(sorted(self.robot_index)),
+            tuple(sorted(self.members)),
+            float(rate),
+            self.clock,
+            dict(self.drops.counts),
+        )
+        self._status_pub.put(codec.encode(status))
+
+    def close(self) -> None:
+        self._publish_status(force=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m world_server",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
+    p.add_argument("--arena", default=None, help="override [world] arena")
+    p.add_argument("--mode", choices=("isolated", "shared"), default=None)
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--rate", type=float, default=50.0, help="realtime ticks per second")
+    p.add_argument("--act-timeout", type=float, default=1.0, help="lockstep wait, seconds")
+    p.add_argument(
+        "--send-position",
+        action="store_true",
+        help="send each robot its position (the novelty fitness needs it)",
+    )
+    p.add_argument("--snapshot-every", type=int, default=10, help="ticks between snapshots")
+    p.add_argument("--log-level", default="INFO")
+    znode.add_arguments(p, role="router")
+    args = p.parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level,
+        stream=sys.stderr,
+        format="%(asctime)s world %(levelname)s %(message)s",
+    )
+    try:
+        data = load_toml(args.config) if args.config else {}
+        where = str(args.config or "defaults")
+        world_cfg = build(WorldConfig, data.get("world"), where=where, table=("world",))
+        robot = build(RobotConfig, data.get("robot"), where=where, table=("robot",))
+        run = build(RunConfig, data.get("run"), where=where, table=("run",))
+        metrics = data.get("metrics", {})
+        if args.arena or args.mode:
+            world_cfg = WorldConfig(
+                args.arena or world_cfg.arena,
+                args.mode or world_cfg.mode,
+                world_cfg.sensors,
+                world_cfg.physics,
+            )
+        world = World.from_config(world_cfg, robot)
+        keys = Keys(args.run_id)
+        session = znode.open_session(znode.options_from_args(args, role="router"))
+    except (SwarmError, ValueError, ConnectionError) as exc:
+        print(f"world_server: {exc}", file=sys.stderr)
+        return 2
+    node = None
+    try:
+        node = WorldNode(
+            session,
+            keys,
+            world,
+            run,
+            clock=args.clock,
+            rate_hz=args.rate,
+            act_timeout_s=args.act_timeout,
+            send_position=args.send_position,
+            snapshot_every=args.snapshot_every,
+            goal_radius_units=float(metrics.get("goal_radius_units", 20.0)),
+        )
+
+        def stop(signum: int, frame: object) -> None:
+            node.stopping = True
+
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+        print(f"READY world {world.arena.name} {world.mode} {args.clock}", flush=True)
+        node.serve()
+        return 0
+    finally:
+        if node is not None:
+            node.close()
+        session.close()
