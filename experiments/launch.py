@@ -13,6 +13,8 @@ those, is stopped by pid. The exit status says whether the run completed.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
 import queue
 import shutil
@@ -31,6 +33,7 @@ from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
+from swarm_protocol.files import write_atomic
 from swarm_protocol.keys import Keys
 
 EXTRA_TABLES = ("swarm", "meta")
@@ -73,6 +76,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="world endpoint (default: a free loopback port); agents on other hosts connect to it",
     )
     p.add_argument("--rate", type=float, default=50.0, help="realtime ticks per second")
+    p.add_argument(
+        "--act-timeout",
+        type=float,
+        default=1.0,
+        help="lockstep: seconds the world waits for an agent before leaving it out",
+    )
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds")
     p.add_argument("--force", action="store_true", help="overwrite a different run")
     p.set_defaults(run=run)
@@ -87,6 +96,7 @@ class Child:
     restarts: int = 0
     finished: bool = False
     history: list[int] = field(default_factory=list)
+    on_start: object = None
 
     def start(self) -> None:
         self.log.parent.mkdir(parents=True, exist_ok=True)
@@ -99,6 +109,8 @@ class Child:
             start_new_session=True,
         )
         fh.close()
+        if self.on_start is not None:
+            self.on_start()
 
     @property
     def alive(self) -> bool:
@@ -114,9 +126,11 @@ def free_port() -> int:
 def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
     cfg, extras = load_config(args.config, extra_sections=EXTRA_TABLES)
     saved = extras.get("swarm", {})
-    pick = lambda name, default: (
-        getattr(args, name) if getattr(args, name) is not None else saved.get(name, default)
-    )  # noqa: E731
+
+    def pick(name: str, default: object) -> object:  # command line > --config file > default
+        value = getattr(args, name)
+        return value if value is not None else saved.get(name, default)
+
     swarm = {
         "agents": args.agents,
         "fitness": pick("fitness", "curiosity"),
@@ -186,24 +200,16 @@ def stop_all(children: list[Child], grace_s: float = 10.0) -> None:
     """SIGINT, then SIGKILL after `grace_s`, to the children this launcher started."""
     running = [c for c in children if c.alive]
     for c in running:
-        with _suppress():
+        with contextlib.suppress(ProcessLookupError):
             os.kill(c.proc.pid, signal.SIGINT)
     deadline = time.monotonic() + grace_s
     for c in running:
         try:
             c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            with _suppress():
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(c.proc.pid, signal.SIGKILL)
             c.proc.wait(timeout=10)
-
-
-class _suppress:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> bool:
-        return exc[0] is not None and issubclass(exc[0], ProcessLookupError)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -231,6 +237,8 @@ def run(args: argparse.Namespace) -> int:
             swarm["clock"],
             "--rate",
             str(args.rate),
+            "--act-timeout",
+            str(args.act_timeout),
             "--listen",
             endpoint,
             *(["--send-position"] if uses_position else []),
@@ -283,6 +291,14 @@ def run(args: argparse.Namespace) -> int:
         for i in range(n)
     ]
     children = [world, observer, *agents]
+
+    def record_pids() -> None:  # who to stop, for a user or a test, should this process die
+        pids = {c.name: c.proc.pid for c in children if c.proc is not None}
+        info = {"launcher": os.getpid(), "endpoint": endpoint, "run_id": run_id, "children": pids}
+        write_atomic(out / "pids.json", json.dumps(info).encode())
+
+    for c in children:
+        c.on_start = record_pids
     print(
         f"{'resuming' if resumed else 'starting'} {out}: {n} agents x {k} robots, "
         f"{cfg.world.arena} ({cfg.world.mode}), {swarm['fitness']}, {cfg.run.protocol}, "

@@ -1,0 +1,76 @@
+"""Helpers for tests that start real processes on loopback (multicast scouting off)."""
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def swarm_cmd(out, agents, *args):
+    return [sys.executable, "-m", "experiments", "swarm", str(agents), "--out", str(out), *args]
+
+
+def end_processes(out: Path, launcher: subprocess.Popen | None) -> None:
+    """End what this test started: the launcher, then (by pid) the children it recorded."""
+    if launcher is not None and launcher.poll() is None:
+        launcher.send_signal(signal.SIGINT)
+        try:
+            launcher.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            launcher.kill()
+            launcher.wait(timeout=10)
+    pids = out / "pids.json"
+    if pids.exists():
+        for pid in json.loads(pids.read_text())["children"].values():
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def wait_for(predicate, timeout_s: float, what: str, interval: float = 0.05):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def rows(out: Path) -> list[dict]:
+    import csv
+
+    path = out / "evaluations.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture
+def launched(tmp_path):
+    """Start a swarm in the background; yields (start(agents, *args) -> Popen, out dir)."""
+    out = tmp_path / "swarm"
+    started = []
+
+    def start(agents, *args):
+        proc = subprocess.Popen(
+            swarm_cmd(out, agents, *args),
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        started.append(proc)
+        return proc
+
+    yield start, out
+    for proc in started:
+        end_processes(out, proc)

@@ -1,0 +1,283 @@
+"""The networked swarm with real processes: a launch, its recording, equivalence with the
+in-process runner, an agent killed with -9, garbage on every key."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from tests.integration.conftest import ROOT, end_processes, rows, swarm_cmd, wait_for
+
+pytestmark = pytest.mark.integration
+
+
+def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_path):
+    out = tmp_path / "three"
+    proc = subprocess.run(
+        swarm_cmd(out, 3, "--evaluations", "2", "--steps", "150"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    try:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert proc.stdout.strip() == str(out)
+        assert "rerun" in proc.stderr and "complete" in proc.stderr
+        for name in ("config.toml", "evaluations.csv", "recording.rrd", "summary.json"):
+            assert (out / name).exists(), name
+        got = {(int(r["robot_id"]), int(r["evaluation"])) for r in rows(out)}
+        assert got == {(r, e) for r in range(3) for e in range(2)} and len(rows(out)) == 6
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["complete"] and summary["rows"] == 6
+        assert set(summary["patrolling_percent"]) == {"8", "16", "20"}
+        config = (out / "config.toml").read_text()
+        assert "[swarm]" in config and "git_commit" in config
+        # the recording, read back with Rerun's own API
+        static, counts, robots_per_row = set(), {}, set()
+        for chunk in RrdReader(str(out / "recording.rrd")).stream():
+            if chunk.is_static:
+                static.add(chunk.entity_path)
+                continue
+            counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
+            if chunk.entity_path == "/arena/robots":
+                batch = chunk.to_record_batch()
+                col = next(c for c in batch.schema.names if c.endswith("positions"))
+                robots_per_row |= {len(v) for v in batch.column(col).to_pylist()}
+        assert {"/arena/walls", "/arena/goal"} <= static
+        # early rows hold the robots that had joined so far, the later ones all three
+        assert counts["/arena/robots"] > 10 and max(robots_per_row) == 3
+        for r in range(3):
+            assert counts[f"/robots/{r}/fitness"] == 2
+            assert counts[f"/robots/{r}/sigma"] == 2
+        assert counts["/arena/heatmap"] >= 1
+    finally:
+        end_processes(out, None)
+
+
+def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
+    budget = ["--evaluations", "5", "--steps", "200", "--seed", "3"]
+    swarm = tmp_path / "swarm"
+    proc = subprocess.run(
+        swarm_cmd(
+            swarm,
+            2,
+            "--mode",
+            "isolated",
+            "--protocol",
+            "paper",
+            "--arena",
+            "hard",
+            "--fitness",
+            "curiosity",
+            "--act-timeout",
+            "60",
+            *budget,
+        ),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    end_processes(swarm, None)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rep = tmp_path / "rep"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "experiments",
+            "replicate",
+            "--out",
+            str(rep),
+            "--runs",
+            "2",
+            "--arenas",
+            "hard",
+            "--fitnesses",
+            "curiosity",
+            "--workers",
+            "1",
+            *budget,
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    import csv
+
+    for k in (0, 1):
+        with open(rep / f"hard/curiosity/run-{k:02d}/evaluations.csv") as fh:
+            expected = [
+                (r["fitness"], r["sigma"], r["sms_count"], r["end_x"]) for r in csv.DictReader(fh)
+            ]
+        got = sorted(
+            (r for r in rows(swarm) if int(r["robot_id"]) == k), key=lambda r: int(r["evaluation"])
+        )
+        assert [(r["fitness"], r["sigma"], r["sms_count"], r["end_x"]) for r in got] == expected
+
+
+def _status_ticks(endpoint, run_id, stop):
+    """Collect (time, tick) of the world's status messages, from a client of our own."""
+    from swarm_protocol import codec
+    from swarm_protocol.keys import Keys
+    from swarm_protocol.node import SessionOptions, open_session
+
+    seen = []
+    session = open_session(SessionOptions("client", connect=(endpoint,)))
+    sub = session.declare_subscriber(
+        Keys(run_id).status,
+        lambda s: seen.append(
+            (time.monotonic(), codec.decode(s.payload.to_bytes(), "status").tick)
+        ),
+    )
+    stop.wait()
+    sub.undeclare()
+    session.close()
+    return seen
+
+
+def test_an_agent_killed_with_minus_9_is_restarted_and_nothing_is_lost(launched):
+    start, out = launched
+    proc = start(3, "--evaluations", "6", "--steps", "300", "--mode", "shared")
+    wait_for(lambda: (out / "checkpoints/robot-1.ckpt").exists(), 120, "robot 1's checkpoint")
+    info = json.loads((out / "pids.json").read_text())
+    victim = info["children"]["agent-1"]
+    before = len(rows(out))
+    os.kill(victim, signal.SIGKILL)
+    killed_at = time.monotonic()
+    # the others keep going: new evaluations of robots 0 and 2 arrive
+    wait_for(
+        lambda: len([r for r in rows(out) if r["robot_id"] != "1"]) > before,
+        60,
+        "the other robots to go on",
+    )
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "agent-1 exited with -9; restart 1" in stderr
+    got = [(int(r["robot_id"]), int(r["evaluation"])) for r in rows(out)]
+    assert sorted(got) == [(r, e) for r in range(3) for e in range(6)]  # no gap, no twice
+    assert time.monotonic() - killed_at < 300
+
+
+def test_the_barrier_drops_a_dead_agent_within_a_second(launched):
+    start, out = launched
+    start(3, "--evaluations", "50", "--steps", "400")
+    wait_for(
+        lambda: (
+            (out / "pids.json").exists()
+            and len(json.loads((out / "pids.json").read_text())["children"]) == 5
+        ),
+        60,
+        "all processes",
+    )
+    wait_for(lambda: len(rows(out)) >= 1 or (out / "checkpoints").exists(), 120, "progress")
+    info = json.loads((out / "pids.json").read_text())
+    stop = threading.Event()
+    result = {}
+    watcher = threading.Thread(
+        target=lambda: result.update(ticks=_status_ticks(info["endpoint"], info["run_id"], stop))
+    )
+    watcher.start()
+    time.sleep(2.5)
+    os.kill(info["children"]["agent-2"], signal.SIGKILL)
+    killed = time.monotonic()
+    time.sleep(3.5)
+    stop.set()
+    watcher.join(timeout=30)
+    ticks = result["ticks"]
+    after = [tick for t, tick in ticks if t > killed + 1.0]
+    at_kill = max(tick for t, tick in ticks if t <= killed)
+    assert after and max(after) > at_kill + 20  # within a second the others tick on
+
+
+def test_garbage_on_every_key_is_dropped_and_counted(launched):
+    from swarm_protocol.keys import Keys
+    from swarm_protocol.node import SessionOptions, open_session
+
+    start, out = launched
+    proc = start(
+        2,
+        "--evaluations",
+        "4",
+        "--steps",
+        "300",
+        "--fitness",
+        "discovery",
+        "--inherit",
+        "swarm",
+        "--config",
+        str(_share_every_config(out.parent)),
+    )
+    wait_for(
+        lambda: (
+            (out / "pids.json").exists()
+            and len(json.loads((out / "pids.json").read_text())["children"]) == 4
+        ),
+        60,
+        "all processes",
+    )
+    info = json.loads((out / "pids.json").read_text())
+    keys = Keys(info["run_id"])
+    session = open_session(SessionOptions("client", connect=(info["endpoint"],)))
+    rng = np.random.default_rng(0)
+    targets = [
+        keys.act("agent-0"),
+        keys.act("agent-1"),
+        keys.act("ghost"),
+        keys.sense("agent-0"),
+        keys.sense("agent-1"),
+        keys.eval(0),
+        keys.eval(7),
+        keys.trace(1),
+        keys.sms(0),
+        keys.sms(1),
+        keys.snapshot,
+        keys.status,
+    ]
+    from swarm_protocol import codec
+    from swarm_protocol.messages import EvalReport
+
+    payloads = [
+        b"",
+        b"\xff\xfe garbage",
+        rng.bytes(512),
+        rng.bytes(300_000),
+        codec.packb({"v": 1, "k": "act", "tick": 1}),
+        codec.packb([1, 2, 3]),
+        codec.encode(EvalReport(5, 0, 1, float("nan"), 0.0, 0.2, "first", False, 0, 1)),
+        codec.packb({"v": 99, "k": "sense"}),
+    ]
+    try:
+        deadline = time.monotonic() + 8
+        sent = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            for key in targets:
+                session.put(key, payloads[sent % len(payloads)])
+                sent += 1
+            time.sleep(0.01)
+    finally:
+        session.close()
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(2) for e in range(4)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert sum(summary["drops"]["world"].values()) > 0
+    assert sum(summary["drops"]["observer"].values()) > 0
+    agent_log = (out / "logs/agent-0.log").read_text()
+    assert "dropping a bad message" in agent_log
+
+
+def _share_every_config(directory):
+    path = directory / "share.toml"
+    path.write_text("[fitness.discovery]\nshare_every = 1\n")
+    return path
