@@ -143,13 +143,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--world", action="store_true", help="the World alone")
     p.add_argument("--agent", action="store_true", help="the agent core alone")
     p.add_argument("--pipeline", action="store_true", help="world + agents, in-process")
+    p.add_argument(
+        "--swarm",
+        action="store_true",
+        help="over Zenoh: lockstep swarms beside the bare Zenoh ceiling",
+    )
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--quick", action="store_true", help="10x fewer steps (a smoke test)")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    benches = {"world": world_rows, "agent": agent_rows, "pipeline": pipeline_rows}
+    from experiments.bench_swarm import swarm_rows  # the shell module: imports zenoh
+
+    benches = {
+        "world": world_rows,
+        "agent": agent_rows,
+        "pipeline": pipeline_rows,
+        "swarm": swarm_rows,
+    }
     selected = [name for name in benches if getattr(args, name)] or list(benches)
     rows = []
     for name in selected:

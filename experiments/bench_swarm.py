@@ -1,0 +1,337 @@
+"""The networked benchmarks: lockstep robot-steps/s over Zenoh, beside the bare ceiling.
+
+``swarm``: a world server and A agent processes of K robots each (curiosity, isolated arena,
+lockstep), measured from the world's status messages once every robot has joined.
+``zenoh-ceiling``: the same processes and messages (a batched Sense of K robots out, an Act
+back, per agent per tick) with nothing computed: a null world and null agents from this
+module, started as their own processes. The ratio says what the robots' own work costs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from swarm_protocol import codec
+from swarm_protocol import node as znode
+from swarm_protocol.keys import Keys
+from swarm_protocol.messages import Act, Sense, WorldStatus
+
+RUN_ID = "bench"
+
+
+def _free_endpoint() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _spawn(args: list[str], log: Path) -> subprocess.Popen:
+    fh = open(log, "ab")  # noqa: SIM115 - handed to the child
+    proc = subprocess.Popen(
+        [sys.executable, *args],
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    fh.close()
+    return proc
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            os.kill(p.pid, signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+
+
+def _measure(endpoint: str, robots: int, seconds: float, startup_s: float) -> float:
+    """Mean ticks/s reported by the world's status once all robots joined."""
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
+    try:
+        sub = session.declare_subscriber(Keys(RUN_ID).status, lambda s: q.put(s.payload.to_bytes()))
+        deadline = time.monotonic() + startup_s
+        start = None
+        while True:
+            try:
+                status = codec.decode(
+                    q.get(timeout=max(0.1, deadline - time.monotonic())), "status"
+                )
+            except queue.Empty:
+                raise RuntimeError("the swarm did not come up") from None
+            assert isinstance(status, WorldStatus)
+            if start is None and len(status.robot_ids) >= robots:
+                start = (time.monotonic(), status.tick)
+            elif start is not None and time.monotonic() - start[0] >= seconds:
+                elapsed = time.monotonic() - start[0]
+                sub.undeclare()
+                return (status.tick - start[1]) / elapsed
+            if start is None and time.monotonic() > deadline:
+                raise RuntimeError("the swarm did not come up")
+    finally:
+        session.close()
+
+
+def bench_point(agents: int, per_agent: int, *, null: bool, seconds: float = 8.0) -> float:
+    """Robot-steps/s of A agents x K robots in lockstep (`null`: the Zenoh ceiling)."""
+    endpoint = _free_endpoint()
+    robots = agents * per_agent
+    with tempfile.TemporaryDirectory() as tmp:
+        tmpd = Path(tmp)
+        cfg = tmpd / "config.toml"
+        cfg.write_text(
+            '[run]\nevaluations = 1000000\nsteps = 2000\nprotocol = "paper"\n'
+            '[world]\nmode = "isolated"\n'
+        )
+        if null:
+            world = _spawn(
+                ["-m", "experiments.bench_swarm", "null-world", "--listen", endpoint],
+                tmpd / "world.log",
+            )
+        else:
+            world = _spawn(
+                [
+                    "-m",
+                    "world_server",
+                    "--run-id",
+                    RUN_ID,
+                    "--config",
+                    str(cfg),
+                    "--listen",
+                    endpoint,
+                    "--snapshot-every",
+                    "0",
+                    "--act-timeout",
+                    "30",
+                ],
+                tmpd / "world.log",
+            )
+        procs = [world]
+        try:
+            _wait_file(tmpd / "world.log", b"READY", 60)
+            for i in range(agents):
+                first = str(i * per_agent)
+                if null:
+                    args = [
+                        "-m",
+                        "experiments.bench_swarm",
+                        "null-agent",
+                        "--robot-id",
+                        first,
+                        "--robots",
+                        str(per_agent),
+                        "--connect",
+                        endpoint,
+                    ]
+                else:
+                    args = [
+                        "-m",
+                        "robot_agent",
+                        "--run-id",
+                        RUN_ID,
+                        "--robot-id",
+                        first,
+                        "--robots",
+                        str(per_agent),
+                        "--fitness",
+                        "curiosity",
+                        "--config",
+                        str(cfg),
+                        "--connect",
+                        endpoint,
+                    ]
+                procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
+            ticks = _measure(endpoint, robots, seconds, startup_s=60 + 0.5 * agents)
+            return ticks * robots
+        finally:
+            _stop(procs[::-1])
+
+
+def _wait_file(path: Path, word: bytes, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and word in path.read_bytes():
+            return
+        time.sleep(0.05)
+    raise RuntimeError(f"{path} never said {word!r}")
+
+
+SWARM_POINTS = ((1, 1), (8, 1), (32, 1), (64, 1), (2, 64), (8, 16))
+
+
+def swarm_rows(quick: bool):
+    points = SWARM_POINTS[:2] if quick else SWARM_POINTS
+    seconds = 3.0 if quick else 8.0
+    for agents, k in points:
+        n = agents * k
+        ceiling = bench_point(agents, k, null=True, seconds=seconds)
+        yield {
+            "bench": "zenoh-ceiling",
+            "n": n,
+            "agents": agents,
+            "robot_steps_per_s": round(ceiling),
+        }
+        real = bench_point(agents, k, null=False, seconds=seconds)
+        yield {
+            "bench": "swarm",
+            "n": n,
+            "agents": agents,
+            "robot_steps_per_s": round(real),
+            "of_ceiling": f"{100 * real / ceiling:.0f}%",
+        }
+
+
+# -- the null processes ----------------------------------------------------------------------
+def null_world(endpoint: str) -> None:
+    """Router; per tick one Sense per agent out, one Act per agent back; nothing computed."""
+    keys = Keys(RUN_ID)
+    session = znode.open_session(znode.SessionOptions("router", listen=(endpoint,)))
+    events: queue.SimpleQueue = queue.SimpleQueue()
+    agents: dict[str, tuple[int, ...]] = {}
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        events.put(("alive", sample.kind, str(sample.key_expr)))
+
+    def on_act(sample: zenoh.Sample) -> None:
+        events.put(("act", str(sample.key_expr), None))
+
+    # kept in variables: a declared entity lives as long as its Python object
+    alive_sub = session.liveliness().declare_subscriber(
+        keys.all_agents_alive, on_alive, history=True
+    )
+    act_sub = session.declare_subscriber(keys.all_acts, on_act)
+    status_pub = session.declare_publisher(keys.status)
+    pubs: dict[str, zenoh.Publisher] = {}
+    payloads: dict[str, bytes] = {}
+    stop = {"flag": False}
+    signal.signal(signal.SIGINT, lambda s, f: stop.update(flag=True))
+    print("READY", flush=True)
+    tick, last, last_tick = 0, time.monotonic(), 0
+    try:
+        while not stop["flag"]:
+            while True:
+                try:
+                    kind, a, b = events.get_nowait()
+                except queue.Empty:
+                    break
+                if kind == "alive":
+                    agent_id, robots = keys.parse_agent_alive(b)
+                    if a == zenoh.SampleKind.PUT:
+                        agents[agent_id] = robots
+                        pubs[agent_id] = session.declare_publisher(keys.sense(agent_id))
+                        k = len(robots)
+                        payloads[agent_id] = codec.encode(
+                            Sense(0, robots, np.ones((k, 8)), np.zeros(k), np.zeros(k))
+                        )
+                    else:
+                        agents.pop(agent_id, None)
+            if agents:
+                for agent_id in agents:
+                    pubs[agent_id].put(payloads[agent_id])
+                waiting = set(agents)
+                while waiting and not stop["flag"]:
+                    try:
+                        kind, a, b = events.get(timeout=1.0)
+                    except queue.Empty:
+                        break
+                    if kind == "act":
+                        waiting.discard(keys.agent_of(a, "act"))
+                    else:
+                        events.put((kind, a, b))
+                        break
+                tick += 1
+            else:
+                time.sleep(0.01)
+            now = time.monotonic()
+            if now - last >= 1.0:
+                robots = tuple(r for rs in agents.values() for r in rs)
+                status_pub.put(
+                    codec.encode(
+                        WorldStatus(
+                            tick,
+                            robots,
+                            tuple(agents),
+                            (tick - last_tick) / (now - last),
+                            "null",
+                            {},
+                        )
+                    )
+                )
+                last, last_tick = now, tick
+    finally:
+        del alive_sub, act_sub
+        session.close()
+
+
+def null_agent(endpoint: str, first: int, k: int) -> None:
+    keys = Keys(RUN_ID)
+    session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,), lease_ms=1000))
+    robots = tuple(range(first, first + k))
+    agent_id = f"agent-{first}"
+    sub = session.declare_subscriber(keys.sense(agent_id), zenoh.handlers.FifoChannel(256))
+    pub = session.declare_publisher(
+        keys.act(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    payload = codec.encode(
+        Act(
+            0,
+            robots,
+            np.zeros((k, 2)),
+            np.zeros(k, np.int64),
+            np.zeros(k, np.int64),
+            np.zeros(k, bool),
+        )
+    )
+    token = session.liveliness().declare_token(keys.agent_alive(agent_id, robots))
+    signal.signal(signal.SIGINT, lambda s, f: session.close())
+    try:
+        while True:
+            sub.recv()
+            pub.put(payload)
+    except zenoh.ZError:
+        pass  # the session was closed by SIGINT
+    finally:
+        del token
+        with contextlib.suppress(zenoh.ZError):
+            session.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.bench_swarm")
+    sub = p.add_subparsers(dest="role", required=True)
+    w = sub.add_parser("null-world")
+    w.add_argument("--listen", required=True)
+    a = sub.add_parser("null-agent")
+    a.add_argument("--connect", required=True)
+    a.add_argument("--robot-id", type=int, required=True)
+    a.add_argument("--robots", type=int, default=1)
+    args = p.parse_args(argv)
+    if args.role == "null-world":
+        null_world(args.listen)
+    else:
+        null_agent(args.connect, args.robot_id, args.robots)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
