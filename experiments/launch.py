@@ -341,6 +341,15 @@ def run(args: argparse.Namespace) -> int:
     return 0 if complete else 1
 
 
+def restart_or_fail(child: Child, args: argparse.Namespace, what: str) -> None:
+    code = child.proc.returncode
+    if args.restart != "on-failure" or child.restarts >= args.max_restarts:
+        raise RuntimeError(f"{what} exited with {code}; see {child.log}")
+    child.restarts += 1
+    print(f"{child.name} exited with {code}; restart {child.restarts}", file=sys.stderr)
+    child.start()
+
+
 def supervise(
     children: list[Child],
     agents: list[Child],
@@ -393,9 +402,12 @@ def supervise(
                     a.start()
                 else:
                     raise RuntimeError(f"{a.name} exited with {code}; see {a.log}")
-            if not children[0].alive:
-                raise RuntimeError(f"the world server exited; see {children[0].log}")
-            if not observer.alive:  # it leaves once every robot's evaluations are written
+            world = children[0]
+            if not world.alive:  # agents and observer reconnect to the restarted router
+                restart_or_fail(world, args, "the world server")
+            if not observer.alive and observer.proc.returncode != 0:
+                restart_or_fail(observer, args, "the observer")  # it resumes its files
+            elif not observer.alive:  # exit 0: every robot's evaluations are written
                 deadline = time.monotonic() + 30
                 for a in agents:
                     if a.alive:

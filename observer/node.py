@@ -100,6 +100,9 @@ class ObserverNode:
         ]
         self._heat_dirty = False
         self._last_tick = 0
+        # announced after the subscribers exist: world and agents answer it by re-sending
+        # recent traces and reports, so nothing ends while we are away is lost
+        self._token = session.liveliness().declare_token(keys.observer_alive)
 
     def _drop(self, err: MessageError) -> None:
         if err.kind not in self.drops:

@@ -11,11 +11,13 @@ The liveliness token (lease 1 s) names the robots this agent hosts.
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import logging
 import queue
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -56,6 +58,15 @@ class AgentNode:
         self.outbox: dict[int, list[EvalReport]] = {}
         self._sms_in: queue.SimpleQueue = queue.SimpleQueue()
         ids = agent.robot_ids
+        # what to roll back to when the world cuts an evaluation short: each robot's state at
+        # its last evaluation boundary (initial, resumed, or last checkpointed)
+        self.boundary = [agent.get_state(row) for row in range(agent.k)]
+        self._incarnation: int | None = None
+        self._sent: dict[int, collections.deque] = {r: collections.deque(maxlen=256) for r in ids}
+        self._observer_joined = threading.Event()
+        self._observer = session.liveliness().declare_subscriber(
+            keys.observer_alive, self._on_observer
+        )
         self._act_pub = session.declare_publisher(
             keys.act(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -79,6 +90,10 @@ class AgentNode:
             self._sms_sub = session.declare_subscriber(keys.all_sms, self._on_sms)
         self._token = None
 
+    def _on_observer(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._observer_joined.set()
+
     def _on_sms(self, sample: zenoh.Sample) -> None:
         self._sms_in.put((str(sample.key_expr), sample.payload.to_bytes()))
 
@@ -101,6 +116,7 @@ class AgentNode:
                 continue
             saved = codec.unpackb(path.read_bytes())
             self.agent.set_state(row, saved["agent"])
+            self.boundary[row] = saved["agent"]
             self.outbox[rid] = [EvalReport(**r) for r in saved["reports"]]
             log.info("robot %d resumes at evaluation %d", rid, int(self.agent.evaluation[row]))
 
@@ -110,17 +126,44 @@ class AgentNode:
             by_robot.setdefault(r.robot_id, []).append(r)
         for rid, reps in by_robot.items():
             self.outbox[rid] = reps
+            row = self.agent.robot_ids.index(rid)
+            self.boundary[row] = self.agent.get_state(row)
             if self.checkpoint_dir is None:
                 continue
-            row = self.agent.robot_ids.index(rid)
-            state = {"agent": self.agent.get_state(row), "reports": [r.__dict__ for r in reps]}
+            state = {"agent": self.boundary[row], "reports": [r.__dict__ for r in reps]}
             write_atomic(self._path(rid), codec.packb(state))
 
     def _publish_outbox(self) -> None:
         for rid, reps in self.outbox.items():
             for r in reps:
-                self._eval_pubs[rid].put(codec.encode(r))
+                payload = codec.encode(r)
+                self._eval_pubs[rid].put(payload)
+                self._sent[rid].append(payload)
         self.outbox = {}
+
+    def _resend(self) -> None:
+        """A (re)started observer asked: send the recent reports again (it keeps one each)."""
+        self._observer_joined.clear()
+        for rid, payloads in self._sent.items():
+            for payload in payloads:
+                self._eval_pubs[rid].put(payload)
+
+    def _roll_back_if_replaced(self, sense: Sense) -> None:
+        """The world placed our robots again (it restarted, or we rejoined): the evaluations
+        in flight were cut short, so every robot restarts from its last boundary."""
+        if self._incarnation is None:
+            self._incarnation = sense.incarnation
+            return
+        if sense.incarnation == self._incarnation:
+            return
+        self._incarnation = sense.incarnation
+        for row in range(self.agent.k):
+            self.agent.set_state(row, self.boundary[row])
+        log.info(
+            "the world placed robots %s again: evaluations restart from evaluation %s",
+            list(self.agent.robot_ids),
+            self.agent.evaluation.tolist(),
+        )
 
     # -- swarm sharing of discovery tables ------------------------------------------------------
     def _share(self, reports: list[EvalReport]) -> None:
@@ -178,6 +221,9 @@ class AgentNode:
                 self._drop(err)
                 continue
             assert isinstance(sense, Sense)
+            if self._observer_joined.is_set():
+                self._resend()
+            self._roll_back_if_replaced(sense)
             act, reports = self.agent.act(sense)
             self._act_pub.put(codec.encode(act))
             if reports:

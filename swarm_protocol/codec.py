@@ -71,6 +71,7 @@ def encode(msg: object) -> bytes:
             "trans": _arr(msg.translation_units, "<f8"),
             "rot": _arr(msg.rotation_deg, "<f8"),
             "xy": None if msg.xy is None else _arr(msg.xy, "<f8"),
+            "inc": msg.incarnation,
         }
     elif isinstance(msg, _m.Act):
         d = {
@@ -246,6 +247,7 @@ def _sense(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Sense:
         _array(d, "trans", "<f8", (k,)),
         _array(d, "rot", "<f8", (k,)),
         xy,
+        _int(d, "inc"),
     )
 
 

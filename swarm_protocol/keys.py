@@ -14,6 +14,8 @@ key                                         from -> to          payload
 ``world/snapshot``                          world -> observer   `WorldSnapshot` (decimated)
 ``alive/world``                             world (liveliness)
 ``alive/agent/<agent_id>/<robot ids>``      agent (liveliness)  robot ids joined by ``,``
+``alive/observer``                          observer (liveliness): its (re)appearance asks the
+                                            world and agents to re-send recent results
 ==========================================  ==================  ==============================
 
 Ids are checked: a run or agent id is 1-64 characters of ``[A-Za-z0-9_.-]`` (no ``/`` and no
@@ -104,6 +106,10 @@ class Keys:
     def agent_alive(self, agent_id: str, robot_ids: tuple[int, ...]) -> str:
         ids = ",".join(str(check_robot_id(r)) for r in robot_ids)
         return f"{self.root}/alive/agent/{check_id(agent_id, 'agent id')}/{ids}"
+
+    @property
+    def observer_alive(self) -> str:
+        return f"{self.root}/alive/observer"
 
     @property
     def all_agents_alive(self) -> str:

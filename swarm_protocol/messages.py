@@ -8,7 +8,9 @@ Per tick, for the K robots one agent process hosts (in ``robot_ids`` order):
 
 - `Sense` (world -> agent): ``readings`` (K, 8) IR readings in [0, 1], rays in the order of
   `world_server.sensors` (left, front-left, front x2, front-right, right, back x2), 1 =
-  nothing in range; ``translation_units`` and ``rotation_deg`` (K,) achieved by the previous
+  nothing in range; ``incarnation`` changes whenever the world (re)places the agent's robots
+  (a world restart, a rejoin), telling the agent that an evaluation in flight was cut short;
+  ``translation_units`` and ``rotation_deg`` (K,) achieved by the previous
   step (after contacts; zero at a robot's first tick); ``xy`` (K, 2) the robot's position after
   the previous step, sent only to robots whose fitness needs it (novelty), NaN for the others.
 - `Act` (agent -> world): ``commands`` (K, 2) = translation (units/step) and rotation
@@ -34,6 +36,7 @@ class Sense:
     translation_units: np.ndarray
     rotation_deg: np.ndarray
     xy: np.ndarray | None = None
+    incarnation: int = 0  # changes when the world restarts or places the robots again
     version: int = PROTOCOL_VERSION
 
 

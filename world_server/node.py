@@ -18,7 +18,9 @@ the counters are in the `WorldStatus` published every second.
 from __future__ import annotations
 
 import argparse
+import collections
 import logging
+import os
 import queue
 import signal
 import sys
@@ -51,6 +53,9 @@ class Member:
     index: np.ndarray
     publisher: zenoh.Publisher
     in_barrier: bool = True
+    incarnation: int = 0
+    probed_at: float = 0.0
+    probe_tick: int = -1
     step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     evaluation: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     done: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
@@ -98,6 +103,11 @@ class WorldNode:
         self.drops = Drops()
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.tick = 0
+        # A random epoch per world process, plus a join counter: the incarnation a Sense
+        # carries changes whenever this world (or a restarted one) places an agent's robots.
+        self._epoch = int.from_bytes(os.urandom(5), "little") << 16
+        self._joins = 0
+        self._history: collections.deque = collections.deque(maxlen=4096)  # recent traces
         self.stopping = False
         k = self.keys
         self._trans = np.zeros(0)
@@ -108,6 +118,9 @@ class WorldNode:
         self._acts = session.declare_subscriber(k.all_acts, self._on_act)
         self._alive = session.liveliness().declare_subscriber(
             k.all_agents_alive, self._on_alive, history=True
+        )
+        self._observer = session.liveliness().declare_subscriber(
+            k.observer_alive, self._on_observer
         )
         self._status_pub = session.declare_publisher(k.status)
         self._snapshot_pub = session.declare_publisher(
@@ -123,6 +136,10 @@ class WorldNode:
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self.events.put(("alive", sample.kind, str(sample.key_expr)))
+
+    def _on_observer(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.events.put(("observer",))
 
     # -- membership -----------------------------------------------------------------------------
     def _join(self, key: str) -> None:
@@ -151,12 +168,14 @@ class WorldNode:
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
         k = len(robots)
+        self._joins += 1
         self.members[agent_id] = Member(
             agent_id,
             robots,
             index,
             pub,
             True,
+            self._epoch + self._joins,
             np.zeros(k, np.int64),
             np.zeros(k, np.int64),
             np.zeros(k, bool),
@@ -188,7 +207,11 @@ class WorldNode:
 
     def _handle(self, event: tuple, *, waiting: set[str] | None = None) -> None:
         kind = event[0]
-        if kind == "alive":
+        if kind == "observer":  # a (re)started observer: send it the recent traces again
+            for robot_id, payload in list(self._history):
+                self._trace_pub(robot_id).put(payload)
+            log.info("re-sent %d recent traces to a new observer", len(self._history))
+        elif kind == "alive":
             _, sample_kind, key = event
             if sample_kind == zenoh.SampleKind.PUT:
                 self._join(key)
@@ -216,9 +239,11 @@ class WorldNode:
             return
         assert isinstance(act, Act)
         if self.clock == "lockstep" and act.tick != self.tick:
-            if not member.in_barrier:
-                member.in_barrier = True  # a late agent catches up: back at the next tick
+            if not member.in_barrier and act.tick == member.probe_tick:
+                member.in_barrier = True  # it answered the probe: back at the next tick
                 log.info("agent %s is back in the barrier", agent_id)
+            elif not member.in_barrier:
+                pass  # an older answer of a slow agent: wait for the probe's
             else:
                 self.drops.add(
                     MessageError(
@@ -269,9 +294,13 @@ class WorldNode:
                 return
 
     def _send_senses(self) -> None:
+        now = time.monotonic()
         for m in self.members.values():
             if self.clock == "lockstep" and not m.in_barrier:
-                continue
+                if now - m.probed_at < 1.0:
+                    continue
+                m.probed_at, m.probe_tick = now, self.tick  # one probe a second: its answer
+                # brings the agent back; more could fill a frozen agent's queue and block us
             xy = self.world.xy[m.index] if self.send_position else None
             sense = Sense(
                 self.tick,
@@ -280,6 +309,7 @@ class WorldNode:
                 self._trans[m.index],
                 self._rot[m.index],
                 xy,
+                m.incarnation,
             )
             m.publisher.put(codec.encode(sense))
 
@@ -329,7 +359,9 @@ class WorldNode:
                     trace.goal_reached,
                     trace.path_units,
                 )
-                self._trace_pub(m.robot_ids[j]).put(codec.encode(msg))
+                payload = codec.encode(msg)
+                self._trace_pub(m.robot_ids[j]).put(payload)
+                self._history.append((m.robot_ids[j], payload))
                 resets.append(i)
             if len(ends):  # handled: a stalled agent's old act must not end it twice
                 m.step = m.step.copy()
