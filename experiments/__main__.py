@@ -7,6 +7,7 @@ import sys
 
 from experiments import bench, launch, replicate, report
 from swarm_protocol.errors import SwarmError
+from swarm_protocol.files import EXIT_WRITE_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,6 +23,13 @@ def main(argv: list[str] | None = None) -> int:
     except SwarmError as exc:  # bad config, arena or directory: a clear message, no trace
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full disk, a read-only or missing directory
+        print(
+            f"error: cannot write results: {exc}. Checkpoints already written are intact; "
+            f"free the space (or fix the directory) and rerun the same command to resume.",
+            file=sys.stderr,
+        )
+        return EXIT_WRITE_FAILED
     except KeyboardInterrupt:
         return 130
 

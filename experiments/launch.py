@@ -33,7 +33,7 @@ from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
-from swarm_protocol.files import write_atomic
+from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.keys import Keys
 
 EXTRA_TABLES = ("swarm", "meta")
@@ -343,6 +343,10 @@ def run(args: argparse.Namespace) -> int:
 
 def restart_or_fail(child: Child, args: argparse.Namespace, what: str) -> None:
     code = child.proc.returncode
+    if code == EXIT_WRITE_FAILED:
+        raise RuntimeError(
+            f"{what} could not write (disk full or unwritable run directory); see {child.log}"
+        )
     if args.restart != "on-failure" or child.restarts >= args.max_restarts:
         raise RuntimeError(f"{what} exited with {code}; see {child.log}")
     child.restarts += 1
@@ -396,6 +400,11 @@ def supervise(
                 a.history.append(code)
                 if code == 0:
                     a.finished = True
+                elif code == EXIT_WRITE_FAILED:
+                    raise RuntimeError(
+                        f"{a.name} could not write its checkpoint (disk full or "
+                        f"unwritable run directory); see {a.log}"
+                    )
                 elif args.restart == "on-failure" and a.restarts < args.max_restarts:
                     a.restarts += 1
                     print(f"{a.name} exited with {code}; restart {a.restarts}", file=sys.stderr)

@@ -144,6 +144,8 @@ def _worker(jobs: list[Job], cfg: ExperimentConfig, root: Path, queue: mp.Queue)
                 progress=lambda job, evals, steps: queue.put(("progress", job, evals)),
             )
         queue.put(("done", None, None))
+    except OSError as exc:  # disk full, unwritable directory: the checkpoints are intact
+        queue.put(("oserror", None, (exc.errno, exc.strerror, str(exc.filename))))
     except BaseException:  # report, then let the process end
         queue.put(("error", None, traceback.format_exc()))
 
@@ -221,6 +223,8 @@ def execute(jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int)
                 overall.update(delta * cfg.run.steps)
             elif kind == "done":
                 finished += 1
+            elif kind == "oserror":
+                raise OSError(*value)
             else:
                 raise RuntimeError(f"a worker failed:\n{value}")
     except BaseException:

@@ -18,6 +18,7 @@ import math
 import queue
 import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, build, load_toml
 from swarm_protocol.errors import MessageError, SwarmError
+from swarm_protocol.files import EXIT_WRITE_FAILED
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import EvalReport, TraceMessage
 from world_server.arena import load_arena
@@ -73,9 +75,22 @@ class ObserverNode:
             n += 1
             path = self.out / f"recording-{n}.rrd"
         self.recorder = Recorder(path, self.arena, self.grid, pose_every=pose_every)
+        # a restarted observer: its new recording starts with the series and the heat map of
+        # every row already written, so the newest file alone tells the whole story so far
+        for row in self.results.rows():
+            self.recorder.log_evaluation(
+                robot_id=int(row["robot_id"]),
+                evaluation=int(row["evaluation"]),
+                tick=int(row["tick"]),
+                fitness=float(row["fitness"]),
+                sigma=float(row["sigma"]),
+                sms_count=int(row["sms_count"]),
+                restarts=int(row["restarts"]),
+            )
         for rid in sorted({r for r, _ in self.results.written}):
             for cells in self.results.visits(rid):
                 self.recorder.add_visits(coarsen(cells, self.fine, self.grid))
+        self._heat_dirty = bool(self.results.written)
         self.reports: dict[tuple[int, int], EvalReport] = {}
         self.traces: dict[tuple[int, int], TraceMessage] = {}
         self.drops: dict[str, int] = {}
@@ -98,7 +113,6 @@ class ObserverNode:
                 keys.status, lambda s: enqueue(("status", "", s.payload.to_bytes()))
             ),
         ]
-        self._heat_dirty = False
         self._last_tick = 0
         # announced after the subscribers exist: world and agents answer it by re-sending
         # recent traces and reports, so nothing ends while we are away is lost
@@ -114,6 +128,7 @@ class ObserverNode:
         return len(self.results.written) >= self.expected
 
     def serve(self) -> None:
+        flushed = time.monotonic()
         while not self.stopping and not self.complete:
             try:
                 kind, key, payload = self.events.get(timeout=0.5)
@@ -123,6 +138,9 @@ class ObserverNode:
             self._handle(kind, key, payload)
             if self.events.empty():
                 self._flush_heat()
+            if time.monotonic() - flushed > 2.0:  # what a kill -9 can lose: 2 s of recording
+                self.recorder.flush()
+                flushed = time.monotonic()
 
     def _handle(self, kind: str, key: str, payload: bytes) -> None:
         try:
@@ -304,9 +322,19 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGTERM, stop)
         print("READY observer", flush=True)
-        node.serve()
+        try:
+            node.serve()
+        except OSError as exc:
+            log.error(
+                "cannot write results (%s); stopping, the files written so far are complete rows",
+                exc,
+            )
+            return EXIT_WRITE_FAILED
         return 0 if node.complete else 1
     finally:
         if node is not None:
-            node.close()
+            try:
+                node.close()
+            except OSError as exc:
+                log.error("cannot write summary.json or close the recording: %s", exc)
         session.close()

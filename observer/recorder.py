@@ -120,6 +120,9 @@ class Recorder:
         grey = (255.0 * img / peak).astype(np.uint8)
         self.rec.log("arena/heatmap", rr.Image(grey, color_model="L", opacity=0.6, draw_order=-1.0))
 
+    def flush(self) -> None:
+        self.rec.flush()
+
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()

@@ -31,7 +31,7 @@ from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, build, load_toml
 from swarm_protocol.errors import MessageError, SwarmError
-from swarm_protocol.files import write_atomic
+from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.keys import Keys, check_id
 from swarm_protocol.messages import EvalReport, Sense, SmsShare
 from swarm_protocol.robot import RobotConfig
@@ -305,7 +305,11 @@ def main(argv: list[str] | None = None) -> int:
 
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGTERM, stop)
-        node.serve()
+        try:
+            node.serve()
+        except OSError as exc:  # a full disk or a vanished run directory
+            log.error("cannot write a checkpoint (%s); stopping with the last one intact", exc)
+            return EXIT_WRITE_FAILED
         return 0 if agent.done.all() else 1
     finally:
         with contextlib.suppress(zenoh.ZError):  # already closed by the signal handler

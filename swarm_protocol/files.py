@@ -5,6 +5,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+#: Exit status of a process that stopped because it could not write (disk full, read-only
+#: or missing run directory). Its last checkpoint is intact; a launcher does not restart it.
+EXIT_WRITE_FAILED = 3
+
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Replace `path` with `data` so a reader sees the old or the new file, never half.
