@@ -281,3 +281,74 @@ def _share_every_config(directory):
     path = directory / "share.toml"
     path.write_text("[fitness.discovery]\nshare_every = 1\n")
     return path
+
+
+def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launched):
+    """Every subscribed key flooded with garbage at 10x its normal rate for 10 seconds."""
+    from swarm_protocol import codec
+    from swarm_protocol.keys import Keys
+    from swarm_protocol.node import SessionOptions, open_session
+
+    start, out = launched
+    proc = start(2, "--evaluations", "6", "--steps", "800")
+    wait_for(
+        lambda: (
+            (out / "pids.json").exists()
+            and len(json.loads((out / "pids.json").read_text())["children"]) == 4
+        ),
+        60,
+        "all processes",
+    )
+    info = json.loads((out / "pids.json").read_text())
+    keys = Keys(info["run_id"])
+    session = open_session(SessionOptions("client", connect=(info["endpoint"],)))
+    statuses = []
+    sub = session.declare_subscriber(
+        keys.status, lambda s: statuses.append(codec.decode(s.payload.to_bytes(), "status"))
+    )
+    wait_for(
+        lambda: any(s.ticks_per_s > 0 and len(s.robot_ids) == 2 for s in statuses),
+        60,
+        "the normal tick rate",
+    )
+    tick_rate = max(s.ticks_per_s for s in statuses)
+    # normal rates: senses and acts once a tick, snapshots every 10 ticks, the rest (status,
+    # evaluation reports, traces, tables) about once a second
+    normal = {
+        keys.act("agent-0"): tick_rate,
+        keys.act("agent-1"): tick_rate,
+        keys.sense("agent-0"): tick_rate,
+        keys.sense("agent-1"): tick_rate,
+        keys.act("intruder"): tick_rate,
+        keys.snapshot: tick_rate / 10,
+    }
+    for key in (keys.eval(0), keys.eval(1), keys.trace(0), keys.trace(1), keys.sms(0), keys.status):
+        normal[key] = 1.0
+    pubs = {key: session.declare_publisher(key) for key in normal}
+    rng = np.random.default_rng(1)
+    garbage = [rng.bytes(n) for n in (1, 17, 256, 4096)] + [codec.packb({"v": 1})]
+    sent = dict.fromkeys(normal, 0)
+    t0 = time.monotonic()
+    try:
+        while (elapsed := time.monotonic() - t0) < 10 and proc.poll() is None:
+            for key, pub in pubs.items():
+                while sent[key] < int(10 * normal[key] * elapsed):
+                    pub.put(garbage[sent[key] % len(garbage)])
+                    sent[key] += 1
+            time.sleep(0.001)
+        elapsed = time.monotonic() - t0
+    finally:
+        for pub in pubs.values():
+            pub.undeclare()
+        sub.undeclare()
+        session.close()
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    for key, n in sent.items():  # we did flood every key at about 10x its rate
+        assert n >= 0.8 * 10 * normal[key] * elapsed, key
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(2) for e in range(6)]
+    summary = json.loads((out / "summary.json").read_text())
+    acts = sum(n for k, n in sent.items() if k.endswith("/act"))
+    assert sum(summary["drops"]["world"].values()) >= 0.9 * acts  # every bad act counted
+    assert sum(summary["drops"]["observer"].values()) > 0
