@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from experiments import bench, launch, replicate, report
+from experiments import bench, launch, replicate, report, secure
 from swarm_protocol.errors import SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED
 
@@ -17,6 +17,7 @@ def main(argv: list[str] | None = None) -> int:
     replicate.add_parser(sub)
     report.add_parser(sub)
     launch.add_parser(sub)
+    secure.add_parser(sub)
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)

@@ -84,6 +84,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds")
     p.add_argument("--force", action="store_true", help="overwrite a different run")
+    p.add_argument(
+        "--secure",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="TLS + passwords + access control from DIR (python -m experiments "
+        "secure N --out DIR); one robot per agent",
+    )
     p.set_defaults(run=run)
 
 
@@ -217,7 +225,25 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / time.strftime("swarm-%Y%m%d-%H%M%S")
     resumed = prepare(out, cfg, swarm, args.force)
     run_id = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in out.name)[:64]
-    endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+    secure = args.secure
+    if secure is not None:
+        if not (secure / "world.json5").exists():
+            raise ConfigError(
+                f"{secure}: no world.json5 (make one with python -m experiments "
+                f"secure N --out {secure})"
+            )
+        if swarm["robots_per_agent"] != 1:
+            raise ConfigError("--secure gives each agent one robot's credentials: use K = 1")
+        endpoint = (secure / "endpoint.txt").read_text().strip()
+    else:
+        endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+
+    def zenoh_args(user: str, role: str) -> list[str]:
+        """How a child reaches the router: its secured config, or the loopback endpoint."""
+        if secure is not None:
+            return ["--zenoh-config", str(secure / f"{user}.json5")]
+        return ["--listen" if role == "router" else "--connect", endpoint]
+
     py = sys.executable
     config = str(out / "config.toml")
     k, n = swarm["robots_per_agent"], swarm["agents"]
@@ -239,8 +265,7 @@ def run(args: argparse.Namespace) -> int:
             str(args.rate),
             "--act-timeout",
             str(args.act_timeout),
-            "--listen",
-            endpoint,
+            *zenoh_args("world", "router"),
             *(["--send-position"] if uses_position else []),
         ],
         logs / "world.log",
@@ -259,8 +284,7 @@ def run(args: argparse.Namespace) -> int:
             config,
             "--robots",
             str(n * k),
-            "--connect",
-            endpoint,
+            *zenoh_args("observer", "client"),
         ],
         logs / "observer.log",
     )
@@ -283,8 +307,7 @@ def run(args: argparse.Namespace) -> int:
                 config,
                 "--checkpoint-dir",
                 str(out / "checkpoints"),
-                "--connect",
-                endpoint,
+                *zenoh_args(f"agent-{i * k}", "client"),
             ],
             logs / f"agent-{i * k}.log",
         )
@@ -368,7 +391,13 @@ def supervise(
 ) -> bool:
     """Run until every agent finished and the observer wrote its summary; True if complete."""
     status_q: queue.SimpleQueue = queue.SimpleQueue()
-    session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
+    secure = args.secure
+    opts = (
+        znode.SessionOptions("client", config_file=secure / "monitor.json5")
+        if secure
+        else znode.SessionOptions("client", connect=(endpoint,))
+    )
+    session = znode.open_session(opts)
     try:
         sub = session.declare_subscriber(
             Keys(run_id).status, lambda s: status_q.put(s.payload.to_bytes())
