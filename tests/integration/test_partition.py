@@ -1,0 +1,151 @@
+"""A network partition between hosts: world and agents in separate network namespaces."""
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from tests.integration.conftest import ROOT, rows, wait_for
+
+pytestmark = pytest.mark.integration
+
+
+def _ip(*args, check=True):
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=30)
+
+
+@pytest.fixture
+def two_hosts():
+    """Namespaces `a` (10.211.x.1) and `b` (10.211.x.2) joined by a veth pair."""
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"csw-a-{tag}", f"csw-b-{tag}"
+    subnet = 200 + int(tag[:2], 16) % 50
+    try:
+        _ip("netns", "add", a)
+    except (subprocess.CalledProcessError, FileNotFoundError) as exc:
+        pytest.skip(
+            f"network namespaces cannot be created here ({exc}); the partition test "
+            f"needs root and iproute2"
+        )
+    try:
+        _ip("netns", "add", b)
+        _ip("link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
+        _ip("link", "set", f"va{tag}", "netns", a)
+        _ip("link", "set", f"vb{tag}", "netns", b)
+        for ns, dev, addr in ((a, f"va{tag}", 1), (b, f"vb{tag}", 2)):
+            _ip("-n", ns, "addr", "add", f"10.211.{subnet}.{addr}/24", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+        yield {"a": a, "b": b, "world_ip": f"10.211.{subnet}.1", "link": (b, f"vb{tag}")}
+    finally:
+        for ns in (a, b):
+            _ip("netns", "del", ns, check=False)
+
+
+def test_agents_rejoin_after_a_five_second_partition_without_restarting(tmp_path, two_hosts):
+    out = tmp_path / "run"
+    out.mkdir()
+    endpoint = f"tcp/{two_hosts['world_ip']}:7447"
+    config = out / "config.toml"
+    config.write_text(
+        '[run]\nevaluations = 6\nsteps = 500\nprotocol = "embodied"\n[world]\nmode = "shared"\n'
+    )
+    py = sys.executable
+    netns = lambda ns: ["ip", "netns", "exec", ns]  # noqa: E731
+    procs = {}
+
+    def spawn(name, ns, args):
+        log = open(out / f"{name}.log", "w")  # noqa: SIM115 - owned by the child
+        procs[name] = subprocess.Popen(
+            [*netns(ns), py, *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+
+    try:
+        spawn(
+            "world",
+            two_hosts["a"],
+            [
+                "-m",
+                "world_server",
+                "--run-id",
+                "part",
+                "--config",
+                str(config),
+                "--listen",
+                endpoint,
+            ],
+        )
+        wait_for(lambda: b"READY" in (out / "world.log").read_bytes(), 60, "the world")
+        spawn(
+            "observer",
+            two_hosts["a"],
+            [
+                "-m",
+                "observer",
+                "--run-id",
+                "part",
+                "--out",
+                str(out),
+                "--config",
+                str(config),
+                "--robots",
+                "2",
+                "--connect",
+                endpoint,
+            ],
+        )
+        for i in range(2):
+            spawn(
+                f"agent-{i}",
+                two_hosts["b"],
+                [
+                    "-m",
+                    "robot_agent",
+                    "--run-id",
+                    "part",
+                    "--robot-id",
+                    str(i),
+                    "--fitness",
+                    "curiosity",
+                    "--config",
+                    str(config),
+                    "--checkpoint-dir",
+                    str(out / "ckpt"),
+                    "--connect",
+                    endpoint,
+                ],
+            )
+        wait_for(lambda: len(rows(out)) >= 2, 180, "evaluations before the cut")
+        pids = {n: p.pid for n, p in procs.items()}
+        ns, dev = two_hosts["link"]
+        _ip("-n", ns, "link", "set", dev, "down")  # the partition
+        time.sleep(5)
+        _ip("-n", ns, "link", "set", dev, "up")
+        procs["observer"].wait(timeout=300)  # it leaves when every evaluation is written
+        assert procs["observer"].returncode == 0
+        for i in range(2):
+            assert procs[f"agent-{i}"].wait(timeout=60) == 0
+        assert {n: p.pid for n, p in procs.items()} == pids  # nothing was restarted
+        got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+        assert got == [(r, e) for r in range(2) for e in range(6)]
+        world_log = (out / "world.log").read_text()
+        assert "left" in world_log and world_log.count("joined") >= 4  # they came back
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
