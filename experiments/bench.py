@@ -148,21 +148,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="over Zenoh: lockstep swarms beside the bare Zenoh ceiling",
     )
+    p.add_argument(
+        "--soak",
+        action="store_true",
+        help="128 agent processes in lockstep for 10 minutes (not in the default set)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--quick", action="store_true", help="10x fewer steps (a smoke test)")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiments.bench_swarm import swarm_rows  # the shell module: imports zenoh
+    from experiments.bench_swarm import soak_rows, swarm_rows  # the shell module: zenoh
 
     benches = {
         "world": world_rows,
         "agent": agent_rows,
         "pipeline": pipeline_rows,
         "swarm": swarm_rows,
+        "soak": soak_rows,
     }
-    selected = [name for name in benches if getattr(args, name)] or list(benches)
+    default = [name for name in benches if name != "soak"]
+    selected = [name for name in benches if getattr(args, name)] or default
     rows = []
     for name in selected:
         for row in benches[name](args.quick):

@@ -201,6 +201,128 @@ def swarm_rows(quick: bool):
         }
 
 
+def _rss_mb(pid: int) -> float:
+    """Resident memory of a process, from /proc (Linux)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
+    """128 agent processes in lockstep for 10 minutes: ticks/s over time, memory of every
+    process at start and end, dropped messages, tick latency p50/p99."""
+    if quick:
+        agents, minutes = 8, 0.5
+    endpoint = _free_endpoint()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmpd = Path(tmp)
+        cfg = tmpd / "config.toml"
+        cfg.write_text(
+            '[run]\nevaluations = 1000000\nsteps = 2000\nprotocol = "paper"\n'
+            '[world]\nmode = "isolated"\n'
+        )
+        procs = [
+            _spawn(
+                [
+                    "-m",
+                    "world_server",
+                    "--run-id",
+                    RUN_ID,
+                    "--config",
+                    str(cfg),
+                    "--listen",
+                    endpoint,
+                    "--snapshot-every",
+                    "0",
+                    "--act-timeout",
+                    "30",
+                ],
+                tmpd / "world.log",
+            )
+        ]
+        try:
+            _wait_file(tmpd / "world.log", b"READY", 60)
+            for i in range(agents):
+                procs.append(
+                    _spawn(
+                        [
+                            "-m",
+                            "robot_agent",
+                            "--run-id",
+                            RUN_ID,
+                            "--robot-id",
+                            str(i),
+                            "--fitness",
+                            "curiosity",
+                            "--config",
+                            str(cfg),
+                            "--connect",
+                            endpoint,
+                        ],
+                        tmpd / f"agent-{i}.log",
+                    )
+                )
+            q: queue.SimpleQueue = queue.SimpleQueue()
+            session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
+            sub = session.declare_subscriber(
+                Keys(RUN_ID).status, lambda s: q.put(s.payload.to_bytes())
+            )
+            started = None
+            deadline = time.monotonic() + 600
+            samples = []
+            while True:
+                status = codec.decode(q.get(timeout=60), "status")
+                now = time.monotonic()
+                if started is None:
+                    if len(status.robot_ids) >= agents:
+                        started = now
+                        rss0 = [_rss_mb(p.pid) for p in procs]
+                        tick0 = status.tick
+                    elif now > deadline:
+                        raise RuntimeError("the soak swarm did not come up")
+                    continue
+                samples.append((now - started, status))
+                if len(samples) % 10 == 0 or now - started >= minutes * 60:
+                    yield {
+                        "bench": "soak",
+                        "t_s": round(now - started),
+                        "ticks_per_s": round(status.ticks_per_s, 1),
+                        "robot_steps_per_s": round(status.ticks_per_s * agents),
+                        "tick_ms_p50": round(status.tick_ms_p50, 2),
+                        "tick_ms_p99": round(status.tick_ms_p99, 2),
+                        "drops": sum(status.drops.values()),
+                    }
+                if now - started >= minutes * 60:
+                    break
+            rss1 = [_rss_mb(p.pid) for p in procs]
+            growth = [100 * (b - a) / a for a, b in zip(rss0, rss1, strict=True) if a > 0]
+            elapsed = samples[-1][0]
+            last = samples[-1][1]
+            p50s = [s.tick_ms_p50 for _, s in samples]
+            p99s = [s.tick_ms_p99 for _, s in samples]
+            sub.undeclare()
+            session.close()
+            yield {
+                "bench": "soak-summary",
+                "agents": agents,
+                "minutes": round(elapsed / 60, 1),
+                "ticks_per_s": round((last.tick - tick0) / elapsed, 1),
+                "robot_steps_per_s": round((last.tick - tick0) / elapsed * agents),
+                "rss_world_mb": f"{rss0[0]:.0f}->{rss1[0]:.0f}",
+                "rss_agent_mb_mean": f"{np.mean(rss0[1:]):.0f}->{np.mean(rss1[1:]):.0f}",
+                "rss_growth_max_pct": round(max(growth), 2),
+                "drops": sum(last.drops.values()),
+                "tick_ms_p50": round(float(np.median(p50s)), 2),
+                "tick_ms_p99": round(float(np.max(p99s)), 2),
+            }
+        finally:
+            _stop(procs[::-1])
+
+
 # -- the null processes ----------------------------------------------------------------------
 def null_world(endpoint: str) -> None:
     """Router; per tick one Sense per agent out, one Act per agent back; nothing computed."""

@@ -128,6 +128,8 @@ def encode(msg: object) -> bytes:
             "ticks_per_s": msg.ticks_per_s,
             "clock": msg.clock,
             "drops": dict(msg.drops),
+            "p50": msg.tick_ms_p50,
+            "p99": msg.tick_ms_p99,
         }
     else:
         raise TypeError(f"not a message: {type(msg).__name__}")
@@ -337,6 +339,8 @@ def _status(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.Worl
         _float(d, "ticks_per_s"),
         str(d["clock"]),
         {str(k): v for k, v in drops.items()},
+        _float(d, "p50"),
+        _float(d, "p99"),
     )
 
 

@@ -115,4 +115,6 @@ class WorldStatus:
     ticks_per_s: float
     clock: str
     drops: dict[str, int]
+    tick_ms_p50: float = 0.0  # duration of a tick (sense out to step done) over the last second
+    tick_ms_p99: float = 0.0
     version: int = PROTOCOL_VERSION

@@ -128,6 +128,7 @@ class WorldNode:
         )
         self._trace_pubs: dict[int, zenoh.Publisher] = {}
         self._ticks_at_status = 0
+        self._tick_s: list[float] = []
         self._status_time = time.monotonic()
 
     # -- callbacks only enqueue -----------------------------------------------------------------
@@ -266,6 +267,7 @@ class WorldNode:
             if not self.members:
                 self._wait_for_members()
                 continue
+            started = time.perf_counter()
             self._send_senses()
             if self.clock == "lockstep":
                 self._collect_acts()
@@ -277,6 +279,7 @@ class WorldNode:
                     except queue.Empty:
                         break
             self._step()
+            self._tick_s.append(time.perf_counter() - started)
             self._publish_status()
 
     def _wait_for_members(self) -> None:
@@ -397,6 +400,9 @@ class WorldNode:
             return
         rate = (self.tick - self._ticks_at_status) / max(now - self._status_time, 1e-9)
         self._ticks_at_status, self._status_time = self.tick, now
+        durations = np.array(self._tick_s) * 1e3 if self._tick_s else np.zeros(1)
+        self._tick_s.clear()
+        p50, p99 = np.percentile(durations, [50, 99])
         status = WorldStatus(
             self.tick,
             tuple(sorted(self.robot_index)),
@@ -404,6 +410,8 @@ class WorldNode:
             float(rate),
             self.clock,
             dict(self.drops.counts),
+            float(p50),
+            float(p99),
         )
         self._status_pub.put(codec.encode(status))
 
