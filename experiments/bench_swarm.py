@@ -92,75 +92,82 @@ def _measure(endpoint: str, robots: int, seconds: float, startup_s: float) -> fl
         session.close()
 
 
+_CONFIG = (
+    '[run]\nevaluations = 1000000\nsteps = 2000\nprotocol = "paper"\n[world]\nmode = "isolated"\n'
+)
+
+
+def _start(
+    tmpd: Path, endpoint: str, agents: int, per_agent: int, *, null: bool
+) -> list[subprocess.Popen]:
+    """A world and `agents` agent processes of `per_agent` robots (null ones: no compute)."""
+    cfg = tmpd / "config.toml"
+    cfg.write_text(_CONFIG)
+    if null:
+        world_args = ["-m", "experiments.bench_swarm", "null-world", "--listen", endpoint]
+    else:
+        world_args = [
+            "-m",
+            "world_server",
+            "--run-id",
+            RUN_ID,
+            "--config",
+            str(cfg),
+            "--listen",
+            endpoint,
+            "--snapshot-every",
+            "0",
+            "--act-timeout",
+            "30",
+        ]
+    procs = [_spawn(world_args, tmpd / "world.log")]
+    try:
+        _wait_file(tmpd / "world.log", b"READY", 60)
+        for i in range(agents):
+            first = str(i * per_agent)
+            if null:
+                args = [
+                    "-m",
+                    "experiments.bench_swarm",
+                    "null-agent",
+                    "--robot-id",
+                    first,
+                    "--robots",
+                    str(per_agent),
+                    "--connect",
+                    endpoint,
+                ]
+            else:
+                args = [
+                    "-m",
+                    "robot_agent",
+                    "--run-id",
+                    RUN_ID,
+                    "--robot-id",
+                    first,
+                    "--robots",
+                    str(per_agent),
+                    "--fitness",
+                    "curiosity",
+                    "--config",
+                    str(cfg),
+                    "--connect",
+                    endpoint,
+                ]
+            procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
+    except BaseException:
+        _stop(procs[::-1])
+        raise
+    return procs
+
+
 def bench_point(agents: int, per_agent: int, *, null: bool, seconds: float = 8.0) -> float:
     """Robot-steps/s of A agents x K robots in lockstep (`null`: the Zenoh ceiling)."""
     endpoint = _free_endpoint()
     robots = agents * per_agent
     with tempfile.TemporaryDirectory() as tmp:
-        tmpd = Path(tmp)
-        cfg = tmpd / "config.toml"
-        cfg.write_text(
-            '[run]\nevaluations = 1000000\nsteps = 2000\nprotocol = "paper"\n'
-            '[world]\nmode = "isolated"\n'
-        )
-        if null:
-            world = _spawn(
-                ["-m", "experiments.bench_swarm", "null-world", "--listen", endpoint],
-                tmpd / "world.log",
-            )
-        else:
-            world = _spawn(
-                [
-                    "-m",
-                    "world_server",
-                    "--run-id",
-                    RUN_ID,
-                    "--config",
-                    str(cfg),
-                    "--listen",
-                    endpoint,
-                    "--snapshot-every",
-                    "0",
-                    "--act-timeout",
-                    "30",
-                ],
-                tmpd / "world.log",
-            )
-        procs = [world]
+        procs = _start(Path(tmp), endpoint, agents, per_agent, null=null)
         try:
-            _wait_file(tmpd / "world.log", b"READY", 60)
-            for i in range(agents):
-                first = str(i * per_agent)
-                if null:
-                    args = [
-                        "-m",
-                        "experiments.bench_swarm",
-                        "null-agent",
-                        "--robot-id",
-                        first,
-                        "--robots",
-                        str(per_agent),
-                        "--connect",
-                        endpoint,
-                    ]
-                else:
-                    args = [
-                        "-m",
-                        "robot_agent",
-                        "--run-id",
-                        RUN_ID,
-                        "--robot-id",
-                        first,
-                        "--robots",
-                        str(per_agent),
-                        "--fitness",
-                        "curiosity",
-                        "--config",
-                        str(cfg),
-                        "--connect",
-                        endpoint,
-                    ]
-                procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
             ticks = _measure(endpoint, robots, seconds, startup_s=60 + 0.5 * agents)
             return ticks * robots
         finally:
@@ -220,52 +227,8 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
     endpoint = _free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
-        cfg = tmpd / "config.toml"
-        cfg.write_text(
-            '[run]\nevaluations = 1000000\nsteps = 2000\nprotocol = "paper"\n'
-            '[world]\nmode = "isolated"\n'
-        )
-        procs = [
-            _spawn(
-                [
-                    "-m",
-                    "world_server",
-                    "--run-id",
-                    RUN_ID,
-                    "--config",
-                    str(cfg),
-                    "--listen",
-                    endpoint,
-                    "--snapshot-every",
-                    "0",
-                    "--act-timeout",
-                    "30",
-                ],
-                tmpd / "world.log",
-            )
-        ]
+        procs = _start(tmpd, endpoint, agents, 1, null=False)
         try:
-            _wait_file(tmpd / "world.log", b"READY", 60)
-            for i in range(agents):
-                procs.append(
-                    _spawn(
-                        [
-                            "-m",
-                            "robot_agent",
-                            "--run-id",
-                            RUN_ID,
-                            "--robot-id",
-                            str(i),
-                            "--fitness",
-                            "curiosity",
-                            "--config",
-                            str(cfg),
-                            "--connect",
-                            endpoint,
-                        ],
-                        tmpd / f"agent-{i}.log",
-                    )
-                )
             q: queue.SimpleQueue = queue.SimpleQueue()
             session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
             sub = session.declare_subscriber(

@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from experiments.config import ExperimentConfig
-from observer.results import RunFiles
+from observer.results import RunFiles, evaluation_row
 from robot_agent.agent import AgentBatch, robot_seed
 from swarm_protocol import codec
-from swarm_protocol.messages import EvalReport, Sense
+from swarm_protocol.messages import Sense
 from world_server.arena import load_arena
 from world_server.trace import Trace, VisitTracker, coarsen
 from world_server.world import World
@@ -46,28 +46,6 @@ class Job:
 
 
 Progress = Callable[[Job, int, int], None]  # (job, evaluations done, robot-steps done)
-
-
-def report_row(report: EvalReport, trace: Trace, cells_visited: int, steps: int) -> dict:
-    """One row of evaluations.csv from the agent's report and the world's trace."""
-    return {
-        "evaluation": report.evaluation,
-        "fitness": report.fitness,
-        "parent_fitness": report.parent_fitness,
-        "sigma": report.sigma,
-        "outcome": report.outcome,
-        "accepted": report.outcome == "accepted",
-        "restarted": report.restarted,
-        "restarts": report.restarts,
-        "sms_count": report.sms_count,
-        "end_x": trace.end_xy[0],
-        "end_y": trace.end_xy[1],
-        "goal_reached": trace.goal_reached,
-        "path_units": trace.path_units,
-        "goal_distance": trace.goal_distance_units,
-        "cells_visited": cells_visited,
-        "tick": (report.evaluation + 1) * steps,  # the robot's age in steps
-    }
 
 
 def run_arena(
@@ -121,7 +99,12 @@ def run_arena(
                 trace = pending[row]
                 pending[row] = None
                 cells = len(coarsen(trace.fine_cells, fine, metric))
-                files[row].append(report_row(rep, trace, cells, steps), trace.fine_cells)
+                files[row].append(
+                    evaluation_row(
+                        rep, trace, cells_visited=cells, tick=(rep.evaluation + 1) * steps
+                    ),
+                    trace.fine_cells,
+                )
                 pose = [trace.end_xy[0], trace.end_xy[1], trace.end_heading_rad]
                 state = codec.packb({"agent": agent.get_state(row), "pose": pose})
                 files[row].checkpoint(rep.evaluation + 1, state)

@@ -85,6 +85,13 @@ def access_control(robots: int) -> dict:
         ),
         rule("receive-all", ["put", "delete", "liveliness_token"], ["egress"], ["swarm/**"]),
         rule("observer-token", ["liveliness_token"], ["ingress"], ["swarm/*/alive/observer"]),
+        rule("observer-progress", ["put"], ["ingress"], ["swarm/*/observer/progress"]),
+        rule(
+            "observer-progress-interest",
+            ["declare_subscriber"],
+            ["egress"],
+            ["swarm/*/observer/progress"],
+        ),
     ]
     subjects = [
         {"id": "world", "usernames": ["world"]},
@@ -95,7 +102,13 @@ def access_control(robots: int) -> dict:
         {"id": "world", "rules": ["world"], "subjects": ["world"]},
         {
             "id": "observer",
-            "rules": ["read-all", "receive-all", "observer-token"],
+            "rules": [
+                "read-all",
+                "receive-all",
+                "observer-token",
+                "observer-progress",
+                "observer-progress-interest",
+            ],
             "subjects": ["observer"],
         },
         {"id": "monitor", "rules": ["read-all", "receive-all"], "subjects": ["monitor"]},
@@ -122,7 +135,7 @@ def access_control(robots: int) -> dict:
                 f"{a}-subscribe",
                 ["declare_subscriber"],
                 ["ingress"],
-                [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms"],
+                [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
             ),
             rule(
                 f"{a}-watch",
@@ -134,7 +147,7 @@ def access_control(robots: int) -> dict:
                 f"{a}-receive",
                 ["put"],
                 ["egress"],
-                [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms"],
+                [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
             ),
             rule(
                 f"{a}-receive-token", ["liveliness_token"], ["egress"], ["swarm/*/alive/observer"]

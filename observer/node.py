@@ -34,16 +34,17 @@ from observer.metrics import (
     visit_counts,
 )
 from observer.recorder import Recorder
-from observer.results import SwarmResults
+from observer.results import SwarmResults, evaluation_row
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import RunConfig, build, load_toml
+from swarm_protocol.config import RunConfig, load_sections
 from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED
 from swarm_protocol.keys import Keys
-from swarm_protocol.messages import EvalReport, TraceMessage
+from swarm_protocol.messages import EvalReport, ObserverProgress, TraceMessage
 from world_server.arena import load_arena
 from world_server.trace import FINE_CELL_UNITS, coarsen
+from world_server.world import WorldConfig
 
 log = logging.getLogger("observer")
 
@@ -114,6 +115,7 @@ class ObserverNode:
             ),
         ]
         self._last_tick = 0
+        self._progress_pub = session.declare_publisher(keys.observer_progress)
         # announced after the subscribers exist: world and agents answer it by re-sending
         # recent traces and reports, so nothing ends while we are away is lost
         self._token = session.liveliness().declare_token(keys.observer_alive)
@@ -127,9 +129,18 @@ class ObserverNode:
     def complete(self) -> bool:
         return len(self.results.written) >= self.expected
 
+    def _publish_progress(self) -> None:
+        rows: dict[int, int] = {}
+        for rid, _ in self.results.written:
+            rows[rid] = rows.get(rid, 0) + 1
+        self._progress_pub.put(codec.encode(ObserverProgress(rows)))
+
     def serve(self) -> None:
-        flushed = time.monotonic()
+        flushed = progressed = time.monotonic()
         while not self.stopping and not self.complete:
+            if time.monotonic() - progressed > 1.0:
+                self._publish_progress()
+                progressed = time.monotonic()
             try:
                 kind, key, payload = self.events.get(timeout=0.5)
             except queue.Empty:
@@ -174,22 +185,7 @@ class ObserverNode:
         cells_metric = coarsen(tr.fine_cells, self.fine, self.grid)
         row = {
             "robot_id": rid,
-            "evaluation": evaluation,
-            "fitness": rep.fitness,
-            "parent_fitness": rep.parent_fitness,
-            "sigma": rep.sigma,
-            "outcome": rep.outcome,
-            "accepted": rep.outcome == "accepted",
-            "restarted": rep.restarted,
-            "restarts": rep.restarts,
-            "sms_count": rep.sms_count,
-            "end_x": tr.end_xy[0],
-            "end_y": tr.end_xy[1],
-            "goal_reached": tr.goal_reached,
-            "goal_distance": tr.goal_distance_units,
-            "path_units": tr.path_units,
-            "cells_visited": len(cells_metric),
-            "tick": tr.tick,
+            **evaluation_row(rep, tr, cells_visited=len(cells_metric), tick=tr.tick),
         }
         self.results.append(row, tr.fine_cells)
         self.recorder.log_evaluation(
@@ -261,6 +257,7 @@ class ObserverNode:
         }
 
     def close(self) -> None:
+        self._publish_progress()  # the finished agents waiting on it may leave
         self._flush_heat()
         with open(self.out / "summary.json", "w") as fh:
             json.dump(self.summary(), fh, indent=2, allow_nan=True)
@@ -293,11 +290,10 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s observer %(levelname)s %(message)s",
     )
     try:
-        data = load_toml(args.config) if args.config else {}
-        where = str(args.config or "defaults")
-        run = build(RunConfig, data.get("run"), where=where, table=("run",))
-        metrics = build(MetricsConfig, data.get("metrics"), where=where, table=("metrics",))
-        arena = (data.get("world") or {}).get("arena", "hard")
+        parts = load_sections(
+            args.config, {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig}
+        )
+        run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
         args.out.mkdir(parents=True, exist_ok=True)
         session = znode.open_session(znode.options_from_args(args, role="client"))
     except (SwarmError, ValueError, OSError, ConnectionError) as exc:

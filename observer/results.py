@@ -22,6 +22,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,6 +47,29 @@ COLUMNS = (
     "cells_visited",
     "tick",
 )
+
+
+def evaluation_row(report: Any, trace: Any, *, cells_visited: int, tick: int) -> dict:
+    """One row of evaluations.csv from an agent's `EvalReport` and the world's trace of the
+    same evaluation (a `world_server.trace.Trace` or a `TraceMessage`: same fields)."""
+    return {
+        "evaluation": report.evaluation,
+        "fitness": report.fitness,
+        "parent_fitness": report.parent_fitness,
+        "sigma": report.sigma,
+        "outcome": report.outcome,
+        "accepted": report.outcome == "accepted",
+        "restarted": report.restarted,
+        "restarts": report.restarts,
+        "sms_count": report.sms_count,
+        "end_x": trace.end_xy[0],
+        "end_y": trace.end_xy[1],
+        "goal_reached": trace.goal_reached,
+        "goal_distance": trace.goal_distance_units,
+        "path_units": trace.path_units,
+        "cells_visited": cells_visited,
+        "tick": tick,
+    }
 
 
 def format_row(values: dict, columns: Sequence[str] = COLUMNS) -> str:

@@ -23,13 +23,15 @@ from pathlib import Path
 
 import zenoh
 
-from robot_agent.agent import AgentBatch, AgentConfig, robot_seed
+from robot_agent.agent import AgentBatch, AgentConfig, FitnessConfig, robot_seed
+from robot_agent.controller import ControllerConfig
+from robot_agent.evolution import EvolutionConfig
 from robot_agent.fitness import FITNESSES
 from robot_agent.fitness.discovery import DiscoveryFitness
 from robot_agent.sms_table import SmsTable
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import RunConfig, build, load_toml
+from swarm_protocol.config import RunConfig, load_sections
 from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.keys import Keys, check_id
@@ -64,6 +66,8 @@ class AgentNode:
         self._incarnation: int | None = None
         self._sent: dict[int, collections.deque] = {r: collections.deque(maxlen=256) for r in ids}
         self._observer_joined = threading.Event()
+        self._progress: dict[int, int] | None = None
+        self._progress_sub = session.declare_subscriber(keys.observer_progress, self._on_progress)
         self._observer = session.liveliness().declare_subscriber(
             keys.observer_alive, self._on_observer
         )
@@ -89,6 +93,12 @@ class AgentNode:
             }
             self._sms_sub = session.declare_subscriber(keys.all_sms, self._on_sms)
         self._token = None
+
+    def _on_progress(self, sample: zenoh.Sample) -> None:
+        try:
+            self._progress = codec.decode(sample.payload.to_bytes(), "progress").rows
+        except MessageError as err:
+            self._drop(err)
 
     def _on_observer(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
@@ -236,8 +246,23 @@ class AgentNode:
                     list(robots),
                     self.agent.config.evaluations,
                 )
-                time.sleep(0.2)  # let the last act and reports leave
+                self._linger()
                 return
+
+    def _linger(self, timeout_s: float = 120.0) -> None:
+        """Stay until the observer has written every evaluation of our robots (re-sending if
+        it restarts meanwhile), so the last reports are not lost with this process."""
+        deadline = time.monotonic() + timeout_s
+        want = self.agent.config.evaluations
+        while not self.stopping and time.monotonic() < deadline:
+            if self._observer_joined.is_set():
+                self._resend()
+            rows = self._progress
+            if rows is not None and all(rows.get(r, 0) >= want for r in self.agent.robot_ids):
+                return
+            time.sleep(0.1)
+        if not self.stopping:
+            log.warning("leaving without the observer's word that every report arrived")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -262,15 +287,19 @@ def main(argv: list[str] | None = None) -> int:
         format=f"%(asctime)s agent-{args.robot_id} %(levelname)s %(message)s",
     )
     try:
-        data = load_toml(args.config) if args.config else {}
-        where = str(args.config or "defaults")
-        run = build(RunConfig, data.get("run"), where=where, table=("run",))
-        robot = build(RobotConfig, data.get("robot"), where=where, table=("robot",))
-        sections = {k: data[k] for k in ("controller", "evolution", "fitness") if k in data}
-        cfg = build(
-            AgentConfig,
-            {"evaluations": run.evaluations, "steps": run.steps, **sections},
-            where=where,
+        parts = load_sections(
+            args.config,
+            {
+                "run": RunConfig,
+                "robot": RobotConfig,
+                "controller": ControllerConfig,
+                "evolution": EvolutionConfig,
+                "fitness": FitnessConfig,
+            },
+        )
+        run, robot = parts["run"], parts["robot"]
+        cfg = AgentConfig(
+            run.evaluations, run.steps, parts["controller"], parts["evolution"], parts["fitness"]
         )
         if args.robots < 1 or args.robot_id < 0:
             raise ValueError("--robots must be >= 1 and --robot-id >= 0")

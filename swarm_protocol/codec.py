@@ -131,6 +131,8 @@ def encode(msg: object) -> bytes:
             "p50": msg.tick_ms_p50,
             "p99": msg.tick_ms_p99,
         }
+    elif isinstance(msg, _m.ObserverProgress):
+        d = {"k": "progress", "rows": {int(r): int(n) for r, n in msg.rows.items()}}
     else:
         raise TypeError(f"not a message: {type(msg).__name__}")
     d["v"] = PROTOCOL_VERSION
@@ -344,6 +346,16 @@ def _status(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.Worl
     )
 
 
+def _progress(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.ObserverProgress:
+    rows = d["rows"]
+    if not isinstance(rows, dict) or not all(
+        isinstance(r, int) and isinstance(n, int) and not isinstance(n, bool)
+        for r, n in rows.items()
+    ):
+        raise MessageError("bad-field", "rows must map robot ids to counts")
+    return _m.ObserverProgress(dict(rows))
+
+
 _DECODERS = {
     "sense": _sense,
     "act": _act,
@@ -352,4 +364,5 @@ _DECODERS = {
     "sms": _sms,
     "snapshot": _snapshot,
     "status": _status,
+    "progress": _progress,
 }

@@ -71,6 +71,19 @@ def build(
         raise ConfigError(f"{here}: {exc}") from None
 
 
+def load_sections(path: str | Path | None, schemas: Mapping[str, type]) -> dict[str, Any]:
+    """The tables `schemas` names from a run's config.toml (defaults without a file).
+
+    A node reads only its own tables; the launcher that wrote the file validated the rest.
+    """
+    data = {} if path is None else load_toml(path)
+    where = str(path) if path is not None else "defaults"
+    return {
+        name: build(cls, data.get(name), where=where, table=(name,))
+        for name, cls in schemas.items()
+    }
+
+
 def to_dict(obj: Any) -> dict[str, Any]:
     """The TOML-ready mapping of a config dataclass (tuples become lists, None is dropped)."""
     out: dict[str, Any] = {}

@@ -14,6 +14,7 @@ key                                         from -> to          payload
 ``world/snapshot``                          world -> observer   `WorldSnapshot` (decimated)
 ``alive/world``                             world (liveliness)
 ``alive/agent/<agent_id>/<robot ids>``      agent (liveliness)  robot ids joined by ``,``
+``observer/progress``                       observer -> agents  `ObserverProgress` (per second)
 ``alive/observer``                          observer (liveliness): its (re)appearance asks the
                                             world and agents to re-send recent results
 ==========================================  ==================  ==============================
@@ -106,6 +107,10 @@ class Keys:
     def agent_alive(self, agent_id: str, robot_ids: tuple[int, ...]) -> str:
         ids = ",".join(str(check_robot_id(r)) for r in robot_ids)
         return f"{self.root}/alive/agent/{check_id(agent_id, 'agent id')}/{ids}"
+
+    @property
+    def observer_progress(self) -> str:
+        return f"{self.root}/observer/progress"
 
     @property
     def observer_alive(self) -> str:

@@ -118,3 +118,12 @@ class WorldStatus:
     tick_ms_p50: float = 0.0  # duration of a tick (sense out to step done) over the last second
     tick_ms_p99: float = 0.0
     version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class ObserverProgress:
+    """observer -> agents, every second: how many evaluations of each robot it has written,
+    so a finished agent knows when it may leave (its last reports are safe)."""
+
+    rows: dict[int, int]
+    version: int = PROTOCOL_VERSION

@@ -33,7 +33,7 @@ import zenoh
 
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import RunConfig, build, load_toml
+from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import Act, Sense, TraceMessage, WorldSnapshot, WorldStatus
@@ -447,12 +447,14 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s world %(levelname)s %(message)s",
     )
     try:
-        data = load_toml(args.config) if args.config else {}
-        where = str(args.config or "defaults")
-        world_cfg = build(WorldConfig, data.get("world"), where=where, table=("world",))
-        robot = build(RobotConfig, data.get("robot"), where=where, table=("robot",))
-        run = build(RunConfig, data.get("run"), where=where, table=("run",))
-        metrics = data.get("metrics", {})
+        cfg = load_sections(
+            args.config, {"world": WorldConfig, "robot": RobotConfig, "run": RunConfig}
+        )
+        world_cfg, robot, run = cfg["world"], cfg["robot"], cfg["run"]
+        # the goal radius is a [metrics] number (the observer's table, validated by the
+        # launcher); the world needs it to say whether a trace reached the goal
+        raw_metrics = (load_toml(args.config) if args.config else {}).get("metrics", {})
+        goal_radius = float(raw_metrics.get("goal_radius_units", 20.0))
         if args.arena or args.mode:
             world_cfg = WorldConfig(
                 args.arena or world_cfg.arena,
@@ -478,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
             act_timeout_s=args.act_timeout,
             send_position=args.send_position,
             snapshot_every=args.snapshot_every,
-            goal_radius_units=float(metrics.get("goal_radius_units", 20.0)),
+            goal_radius_units=goal_radius,
         )
 
         def stop(signum: int, frame: object) -> None:
