@@ -25,7 +25,7 @@ import queue
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -56,9 +56,6 @@ class Member:
     incarnation: int = 0
     probed_at: float = 0.0
     probe_tick: int = -1
-    step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    evaluation: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    done: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 class Drops:
@@ -114,6 +111,13 @@ class WorldNode:
         self._rot = np.zeros(0)
         self._readings = np.zeros((0, 8))
         self._commands = np.zeros((0, 2))
+        self._stepped_xy = np.zeros((0, 2))
+        # per world slot: the robot there and what its agent's last act said
+        self._step_of = np.zeros(0, np.int64)
+        self._eval_of = np.zeros(0, np.int64)
+        self._done_of = np.zeros(0, bool)
+        self._barrier_of = np.zeros(0, bool)
+        self._robot_of = np.zeros(0, np.int64)
         self._token = session.liveliness().declare_token(k.world_alive)
         self._acts = session.declare_subscriber(k.all_acts, self._on_act)
         self._alive = session.liveliness().declare_subscriber(
@@ -168,22 +172,19 @@ class WorldNode:
         pub = self.session.declare_publisher(
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        k = len(robots)
         self._joins += 1
         self.members[agent_id] = Member(
-            agent_id,
-            robots,
-            index,
-            pub,
-            True,
-            self._epoch + self._joins,
-            np.zeros(k, np.int64),
-            np.zeros(k, np.int64),
-            np.zeros(k, bool),
+            agent_id, robots, index, pub, in_barrier=True, incarnation=self._epoch + self._joins
         )
+        self._robot_of[index] = robots
+        self._step_of[index] = -1
+        self._eval_of[index] = 0
+        self._done_of[index] = False
+        self._barrier_of[index] = True
         self._trans[index] = 0.0
         self._rot[index] = 0.0
         self._readings[index] = self.world.sense()[index]
+        self._stepped_xy[index] = self.world.xy[index]
         log.info("agent %s joined with robots %s", agent_id, list(robots))
 
     def _leave(self, agent_id: str) -> None:
@@ -193,6 +194,9 @@ class WorldNode:
         for r, i in zip(m.robot_ids, m.index, strict=True):
             self.world.remove_robot(int(i))
             self.robot_index.pop(r, None)
+        self._robot_of[m.index] = -1
+        self._step_of[m.index] = -1
+        self._barrier_of[m.index] = False
         m.publisher.undeclare()
         log.info("agent %s left (robots %s)", agent_id, list(m.robot_ids))
 
@@ -203,7 +207,13 @@ class WorldNode:
             self._trans = np.concatenate([self._trans, np.zeros(extra)])
             self._rot = np.concatenate([self._rot, np.zeros(extra)])
             self._readings = np.vstack([self._readings, np.ones((extra, 8))])
+            self._stepped_xy = np.vstack([self._stepped_xy, np.zeros((extra, 2))])
             self._commands = np.vstack([self._commands, np.zeros((extra, 2))])
+            self._step_of = np.concatenate([self._step_of, np.full(extra, -1)])
+            self._eval_of = np.concatenate([self._eval_of, np.zeros(extra, np.int64)])
+            self._done_of = np.concatenate([self._done_of, np.zeros(extra, bool)])
+            self._barrier_of = np.concatenate([self._barrier_of, np.zeros(extra, bool)])
+            self._robot_of = np.concatenate([self._robot_of, np.full(extra, -1)])
             self.tracker.resize(n)
 
     def _handle(self, event: tuple, *, waiting: set[str] | None = None) -> None:
@@ -242,6 +252,7 @@ class WorldNode:
         if self.clock == "lockstep" and act.tick != self.tick:
             if not member.in_barrier and act.tick == member.probe_tick:
                 member.in_barrier = True  # it answered the probe: back at the next tick
+                self._barrier_of[member.index] = True
                 log.info("agent %s is back in the barrier", agent_id)
             elif not member.in_barrier:
                 pass  # an older answer of a slow agent: wait for the probe's
@@ -253,7 +264,9 @@ class WorldNode:
                 )
             return
         self._commands[member.index] = act.commands
-        member.step, member.evaluation, member.done = act.step, act.evaluation, act.done
+        self._step_of[member.index] = act.step
+        self._eval_of[member.index] = act.evaluation
+        self._done_of[member.index] = act.done
         if waiting is not None:
             waiting.discard(agent_id)
 
@@ -304,7 +317,8 @@ class WorldNode:
                     continue
                 m.probed_at, m.probe_tick = now, self.tick  # one probe a second: its answer
                 # brings the agent back; more could fill a frozen agent's queue and block us
-            xy = self.world.xy[m.index] if self.send_position else None
+            # where the robot ended the last step, before any reset: a novelty robot's end point
+            xy = self._stepped_xy[m.index] if self.send_position else None
             sense = Sense(
                 self.tick,
                 m.robot_ids,
@@ -327,6 +341,7 @@ class WorldNode:
                     member = self.members.get(agent_id)
                     if member is not None:
                         member.in_barrier = False
+                        self._barrier_of[member.index] = False
                         log.warning(
                             "agent %s missed tick %d: out of the barrier until it answers",
                             agent_id,
@@ -343,38 +358,46 @@ class WorldNode:
             self.tick += 1
             return
         res = self.world.step(self._commands)
-        self.tracker.record(np.nan_to_num(res.xy), np.nan_to_num(res.translation_units))
+        full = self.world.active.all()  # else removed robots' rows are NaN
+        xy, trans, rot = (
+            (res.xy, res.translation_units, res.rotation_deg)
+            if full
+            else (
+                np.nan_to_num(res.xy),
+                np.nan_to_num(res.translation_units),
+                np.nan_to_num(res.rotation_deg),
+            )
+        )
+        self.tracker.record(xy, trans)
         readings = res.readings
-        resets = []
-        for m in list(self.members.values()):
-            ends = np.flatnonzero((m.step == self.run.steps - 1) & ~m.done & m.in_barrier)
-            for j in ends:
-                i = int(m.index[j])
-                trace = self.tracker.finish(i, res.xy[i], res.heading_rad[i])
-                msg = TraceMessage(
-                    m.robot_ids[j],
-                    int(m.evaluation[j]),
-                    self.tick,
-                    trace.fine_cells,
-                    trace.end_xy,
-                    trace.end_heading_rad,
-                    trace.goal_distance_units,
-                    trace.goal_reached,
-                    trace.path_units,
-                )
-                payload = codec.encode(msg)
-                self._trace_pub(m.robot_ids[j]).put(payload)
-                self._history.append((m.robot_ids[j], payload))
-                resets.append(i)
-            if len(ends):  # handled: a stalled agent's old act must not end it twice
-                m.step = m.step.copy()
-                m.step[ends] = -1
-        if resets and self.run.protocol == "paper":
-            self.world.reset(resets)
+        # every robot whose act was its evaluation's last step, in one pass over the slots
+        ends = np.flatnonzero(
+            (self._step_of == self.run.steps - 1) & ~self._done_of & self._barrier_of
+        )
+        for i in ends:
+            robot_id = int(self._robot_of[i])
+            trace = self.tracker.finish(int(i), res.xy[i], res.heading_rad[i])
+            msg = TraceMessage(
+                robot_id,
+                int(self._eval_of[i]),
+                self.tick,
+                trace.fine_cells,
+                trace.end_xy,
+                trace.end_heading_rad,
+                trace.goal_distance_units,
+                trace.goal_reached,
+                trace.path_units,
+            )
+            payload = codec.encode(msg)
+            self._trace_pub(robot_id).put(payload)
+            self._history.append((robot_id, payload))
+        self._step_of[ends] = -1  # handled: a stalled agent's old act must not end it twice
+        if len(ends) and self.run.protocol == "paper":
+            self.world.reset(ends)
             readings = self.world.sense()
-        self._readings = np.where(np.isnan(readings), 1.0, readings)
-        self._trans = np.nan_to_num(res.translation_units)
-        self._rot = np.nan_to_num(res.rotation_deg)
+        self._readings = readings if full else np.where(np.isnan(readings), 1.0, readings)
+        self._trans, self._rot = trans, rot
+        self._stepped_xy = xy
         if self.snapshot_every and self.tick % self.snapshot_every == 0:
             self._publish_snapshot()
         self.tick += 1

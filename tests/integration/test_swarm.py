@@ -352,3 +352,80 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
     acts = sum(n for k, n in sent.items() if k.endswith("/act"))
     assert sum(summary["drops"]["world"].values()) >= 0.9 * acts  # every bad act counted
     assert sum(summary["drops"]["observer"].values()) > 0
+
+
+def test_agents_hosting_several_robots(tmp_path):
+    out = tmp_path / "k3"
+    proc = subprocess.run(
+        swarm_cmd(out, 2, "--robots-per-agent", "3", "--evaluations", "2", "--steps", "150"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    end_processes(out, None)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(6) for e in range(2)]
+    assert (out / "logs/agent-3.log").exists() and not (out / "logs/agent-1.log").exists()
+
+
+def test_one_agent_hosting_two_robots_equals_runs_0_and_1_of_replicate(tmp_path):
+    budget = ["--evaluations", "3", "--steps", "200", "--seed", "11"]
+    swarm = tmp_path / "swarm"
+    proc = subprocess.run(
+        swarm_cmd(
+            swarm,
+            1,
+            "--robots-per-agent",
+            "2",
+            "--mode",
+            "isolated",
+            "--protocol",
+            "paper",
+            "--fitness",
+            "novelty",
+            "--act-timeout",
+            "60",
+            *budget,
+        ),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    end_processes(swarm, None)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rep = tmp_path / "rep"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "experiments",
+            "replicate",
+            "--out",
+            str(rep),
+            "--runs",
+            "2",
+            "--arenas",
+            "hard",
+            "--fitnesses",
+            "novelty",
+            "--workers",
+            "1",
+            *budget,
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    import csv
+
+    for k in (0, 1):
+        with open(rep / f"hard/novelty/run-{k:02d}/evaluations.csv") as fh:
+            expected = [(r["fitness"], r["end_x"], r["end_y"]) for r in csv.DictReader(fh)]
+        got = sorted(
+            (r for r in rows(swarm) if int(r["robot_id"]) == k), key=lambda r: int(r["evaluation"])
+        )
+        assert [(r["fitness"], r["end_x"], r["end_y"]) for r in got] == expected
