@@ -179,7 +179,6 @@ class AgentNode:
     def _share(self, reports: list[EvalReport]) -> None:
         if not self._discovery:
             return
-        own = set(self.agent.robot_ids)
         while True:
             try:
                 key, payload = self._sms_in.get_nowait()
@@ -187,10 +186,14 @@ class AgentNode:
                 break
             try:
                 rid = self.keys.robot_of(key, "sms")
-                if rid in own:
-                    continue
                 msg = codec.decode(payload, "sms", robot_id=rid)
                 table = SmsTable.from_bytes(msg.table)
+                fit = self._discovery[0].fitness
+                if table.dim != fit.context.sms_dim or table.epsilon != fit.config.epsilon:
+                    raise ValueError(
+                        f"a table of dimension {table.dim} at epsilon "
+                        f"{table.epsilon} cannot join ours"
+                    )
             except (MessageError, ValueError) as err:
                 self._drop(
                     err
@@ -199,9 +202,9 @@ class AgentNode:
                 )
                 continue
             for g in self._discovery:
-                for r in range(len(g.rows)):
-                    if table.dim == g.fitness.context.sms_dim:
-                        g.fitness.absorb(r, table)
+                for r, row in enumerate(g.rows):
+                    if self.agent.robot_ids[row] != rid:  # every swarm member but the source
+                        g.fitness.absorb(r, rid, table)
         every = self._discovery[0].fitness.config.share_every
         for rep in reports:
             if (rep.evaluation + 1) % every:
@@ -210,7 +213,8 @@ class AgentNode:
                 for r, row in enumerate(g.rows):
                     rid = self.agent.robot_ids[row]
                     if rid == rep.robot_id:
-                        msg = SmsShare(rid, rep.evaluation, g.fitness.tables[r].to_bytes())
+                        own = g.fitness.shared_table(r).to_bytes()
+                        msg = SmsShare(rid, rep.evaluation, own)
                         self._sms_pubs[rid].put(codec.encode(msg))
 
     # -- the loop ---------------------------------------------------------------------------------

@@ -12,8 +12,10 @@ Inheritance (``inherit``):
   offspring (or a fresh genome is evaluated) its updated table becomes the lineage's. A
   restart begins a new lineage, with an empty table (the new genome has no ancestors).
 - ``robot``: the table of every individual this robot evaluated, accepted or not.
-- ``swarm``: the robot's table merged with the tables other robots publish (the networked
-  node does the exchange; here the table only has to accept merges, see `absorb`).
+- ``swarm``: the robot's own visits merged with the latest own-visits table every other
+  robot published (the networked node does the exchange, see `absorb` and `shared_table`);
+  a robot publishes only its own visits, so no visit is counted twice however often tables
+  travel.
 
 The offspring must beat the entropy of the table it started from (`baseline`): it is kept
 when its visits raise the cumulative entropy. Under ``lineage`` this is exactly the parent's
@@ -52,17 +54,33 @@ class DiscoveryFitness(Fitness):
 
     def __init__(self, config: DiscoveryConfig, context: FitnessContext, n: int) -> None:
         super().__init__(config, context, n)
-        self.tables = [SmsTable(config.epsilon, context.sms_dim) for _ in range(n)]
+        self.tables = [self._empty() for _ in range(n)]  # the table an evaluation starts from
+        # inheritance swarm: each robot's own visits, and the latest own-visits table of every
+        # other robot; the working table is their merge, so no visit is ever counted twice
+        self.own = [self._empty() for _ in range(n)]
+        self.received: list[dict[int, SmsTable]] = [{} for _ in range(n)]
         self._start_entropy = [0.0] * n
+        self._start_counts = [np.zeros(0, dtype=np.int64) for _ in range(n)]
         self._sms_count = [0] * n
+
+    def _empty(self) -> SmsTable:
+        return SmsTable(self.config.epsilon, self.context.sms_dim)
 
     def clustering_epsilon(self) -> float | None:
         return self.config.epsilon
 
     def begin(self, row: int) -> None:
+        if self.config.inherit == "swarm":
+            table = self.own[row]
+            for source in sorted(self.received[row]):
+                table = table.merge(
+                    self.received[row][source], max_clusters=self.context.max_clusters
+                )
+            self.tables[row] = table
         table = self.tables[row]
         self.clusters.load(row, table.centroids, table.counts)
         self._start_entropy[row] = table.entropy()
+        self._start_counts[row] = table.counts.copy()
 
     def observe(self, tick: TickView) -> None:
         pass  # the batch's shared clusterer updates this robot's table every tick
@@ -83,18 +101,40 @@ class DiscoveryFitness(Fitness):
                 self.tables[row] = updated
             if restarted:
                 self.tables[row] = SmsTable(self.config.epsilon, self.context.sms_dim)
-        else:
+        elif self.config.inherit == "robot":
+            self.tables[row] = updated
+        else:  # swarm: keep this evaluation's own visits (centroids never move, so the
+            # updated table extends the one the evaluation started from, index by index)
+            start = self._start_counts[row]
+            added = updated.counts.copy()
+            added[: len(start)] -= start
+            keep = added > 0
+            delta = SmsTable(
+                self.config.epsilon, self.context.sms_dim, updated.centroids[keep], added[keep]
+            )
+            self.own[row] = self.own[row].merge(delta, max_clusters=self.context.max_clusters)
             self.tables[row] = updated
 
-    def absorb(self, row: int, other: SmsTable) -> None:
-        """Merge another robot's table into this robot's (inheritance ``swarm``)."""
-        self.tables[row] = self.tables[row].merge(other, max_clusters=self.context.max_clusters)
+    def absorb(self, row: int, source: int, other: SmsTable) -> None:
+        """Keep robot `source`'s latest own-visits table (inheritance ``swarm``); it joins this
+        robot's working table at its next evaluation."""
+        self.received[row][int(source)] = other
+
+    def shared_table(self, row: int) -> SmsTable:
+        """What this robot publishes for the others: its own visits only."""
+        return self.own[row]
 
     def sms_count(self, row: int) -> int | None:
         return self._sms_count[row]
 
     def get_state(self, row: int) -> dict[str, Any]:
-        return {"table": self.tables[row].to_bytes()}
+        return {
+            "table": self.tables[row].to_bytes(),
+            "own": self.own[row].to_bytes(),
+            "received": {str(s): t.to_bytes() for s, t in self.received[row].items()},
+        }
 
     def set_state(self, row: int, state: dict[str, Any]) -> None:
         self.tables[row] = SmsTable.from_bytes(state["table"])
+        self.own[row] = SmsTable.from_bytes(state["own"])
+        self.received[row] = {int(s): SmsTable.from_bytes(t) for s, t in state["received"].items()}

@@ -275,6 +275,13 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
     assert sum(summary["drops"]["observer"].values()) > 0
     agent_log = (out / "logs/agent-0.log").read_text()
     assert "dropping a bad message" in agent_log
+    # the discovery tables did travel: robot 0 holds robot 1's own visits, robot 1 robot 0's
+    from swarm_protocol import codec as c
+
+    for me, other in ((0, "1"), (1, "0")):
+        saved = c.unpackb((out / f"checkpoints/robot-{me}.ckpt").read_bytes())
+        fitness_state = c.unpackb(saved["agent"])["fitness"]
+        assert other in fitness_state["received"]
 
 
 def _share_every_config(directory):

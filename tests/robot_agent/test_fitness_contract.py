@@ -186,3 +186,18 @@ def test_novelty_needs_a_position():
     f = make_fitness("novelty", n=1)
     with pytest.raises(ValueError, match="position"):
         f.score(0, end_xy=None)
+
+
+def test_swarm_sharing_counts_every_visit_once_however_often_tables_travel():
+    a = make_fitness("discovery", n=1, steps=100, inherit="swarm")
+    b = make_fitness("discovery", n=1, steps=100, inherit="swarm")
+    for round_ in range(6):
+        for f, seed in ((a, round_), (b, 100 + round_)):
+            _discovery_round(f, synthetic_ticks(1, 100, seed), accepted=False)
+        a.absorb(0, 1, b.shared_table(0))  # exchange after every evaluation
+        b.absorb(0, 0, a.shared_table(0))
+    assert a.own[0].total == b.own[0].total == 600  # each robot's own visits
+    a.begin(0)
+    b.begin(0)
+    assert a.tables[0].total == b.tables[0].total == 1200  # the swarm's: every visit once
+    assert a.baseline(0, 0.0) == pytest.approx(a.tables[0].entropy())
