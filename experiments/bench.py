@@ -133,6 +133,55 @@ def pipeline_rows(quick: bool) -> Iterator[dict]:
             }
 
 
+def recording_rows(quick: bool) -> Iterator[dict]:
+    """Size of the Rerun recording per 10,000 ticks for 32 robots, as the observer logs it:
+    world snapshots every 10 ticks, poses decimated by ``pose_every`` (default 10), an
+    evaluation end every 2000 ticks per robot (its series and a heat map refresh)."""
+    import tempfile
+    from pathlib import Path
+
+    from observer.recorder import Recorder
+    from world_server.arena import load_arena
+
+    robots, ticks = 32, 1000 if quick else 10_000
+    arena = load_arena("hard")
+    rng = np.random.default_rng(0)
+    for pose_every in (10, 50):
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "r.rrd"
+            rec = Recorder(path, arena, arena.grid(8), pose_every=pose_every)
+            xy = rng.uniform(20, 180, (robots, 2))
+            heading = rng.uniform(0, 2 * np.pi, robots)
+            start = time.perf_counter()
+            for t in range(0, ticks, 10):  # the world's snapshot period
+                xy += rng.normal(0, 1.0, xy.shape)
+                rec.log_poses(t, tuple(range(robots)), xy, heading)
+                if t % 2000 == 0 and t:
+                    for r in range(robots):
+                        rec.log_evaluation(
+                            robot_id=r,
+                            evaluation=t // 2000,
+                            tick=t,
+                            fitness=1.0,
+                            sigma=0.2,
+                            sms_count=100,
+                            restarts=0,
+                        )
+                        rec.add_visits(rng.integers(0, 600, 50))
+                    rec.log_heatmap(t)
+            rec.close()
+            seconds = time.perf_counter() - start
+            mb = path.stat().st_size / 1e6 * (10_000 / ticks)
+        yield {
+            "bench": "recording",
+            "n": robots,
+            "pose_every": pose_every,
+            "mb_per_10k_ticks": round(mb, 2),
+            "log_ms_per_10k_ticks": round(seconds * 1e3 * 10_000 / ticks),
+            "robot_steps_per_s": 0,
+        }
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
@@ -148,6 +197,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="over Zenoh: lockstep swarms beside the bare Zenoh ceiling",
     )
+    p.add_argument("--recording", action="store_true", help="Rerun file size for 32 robots")
     p.add_argument(
         "--soak",
         action="store_true",
@@ -167,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
         "pipeline": pipeline_rows,
         "swarm": swarm_rows,
         "soak": soak_rows,
+        "recording": recording_rows,
     }
     default = [name for name in benches if name != "soak"]
     selected = [name for name in benches if getattr(args, name)] or default
@@ -182,16 +233,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_table(rows: list[dict]) -> str:
-    keys = list(dict.fromkeys(k for r in rows for k in r if k != "robot_steps_per_s"))
-    keys.append("robot_steps_per_s")
-    cells = [
-        [str(r.get(k, "")) if k != "robot_steps_per_s" else f"{r[k]:,}" for k in keys] for r in rows
-    ]
+    """A plain-text table; robot-steps/s (when rows have it) last, right-aligned."""
+    rate = "robot_steps_per_s"
+    keys = list(dict.fromkeys(k for r in rows for k in r if k != rate))
+    if any(rate in r for r in rows):
+        keys.append(rate)
+
+    def cell(r: dict, k: str) -> str:
+        v = r.get(k, "")
+        return f"{v:,}" if k == rate and v != "" else str(v)
+
+    cells = [[cell(r, k) for k in keys] for r in rows]
     widths = [max(len(k), *(len(c[i]) for c in cells)) for i, k in enumerate(keys)]
     line = "  ".join(k.ljust(w) for k, w in zip(keys, widths, strict=True))
+    last = len(keys) - 1 if keys[-1] == rate else -1
     body = [
         "  ".join(
-            c.rjust(w) if i == len(keys) - 1 else c.ljust(w)
+            c.rjust(w) if i == last else c.ljust(w)
             for i, (c, w) in enumerate(zip(row, widths, strict=True))
         )
         for row in cells

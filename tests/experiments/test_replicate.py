@@ -14,7 +14,7 @@ from experiments.analysis import discover_jobs, load_run
 from observer.results import COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]
-SMALL = ["--runs", "2", "--evaluations", "12", "--steps", "150", "--workers", "2"]
+SMALL = ["--runs", "2", "--evaluations", "20", "--steps", "300", "--workers", "2"]
 
 
 def replicate(out, *extra, check=True):
@@ -34,10 +34,10 @@ def test_small_replicate_writes_every_run(small_run):
     assert len(jobs) == 2 * 4 * 2
     for job in jobs:
         run = load_run(small_run, job)
-        assert run.evaluations == 12
+        assert run.evaluations == 20
         assert list(run.table) == list(COLUMNS)
-        assert run.table["evaluation"].tolist() == list(range(12))
-        assert (run.table["tick"] == 150 * (run.table["evaluation"] + 1)).all()
+        assert run.table["evaluation"].tolist() == list(range(20))
+        assert (run.table["tick"] == 300 * (run.table["evaluation"] + 1)).all()
         assert all(len(c) > 0 for c in run.fine_cells)
         assert (run.table["path_units"] > 0).any()
     text = (small_run / "config.toml").read_text()
@@ -79,9 +79,9 @@ def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
         "--runs",
         "2",
         "--evaluations",
-        "12",
+        "20",
         "--steps",
-        "150",
+        "300",
         "--workers",
         "1",
     ]
@@ -101,7 +101,7 @@ def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)  # the process group this test started
         proc.wait(timeout=30)
     partial = len(target.read_text().splitlines()) - 1
-    assert 4 <= partial < 12
+    assert 4 <= partial < 20
     subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
     for job in discover_jobs(small_run):
         rel = job.directory(Path(".")) / "evaluations.csv"

@@ -436,3 +436,25 @@ def test_one_agent_hosting_two_robots_equals_runs_0_and_1_of_replicate(tmp_path)
             (r for r in rows(swarm) if int(r["robot_id"]) == k), key=lambda r: int(r["evaluation"])
         )
         assert [(r["fitness"], r["end_x"], r["end_y"]) for r in got] == expected
+
+
+def test_the_realtime_clock_ticks_at_its_rate_and_completes(tmp_path):
+    out = tmp_path / "rt"
+    start = time.monotonic()
+    proc = subprocess.run(
+        swarm_cmd(
+            out, 2, "--clock", "realtime", "--rate", "100", "--evaluations", "3", "--steps", "200"
+        ),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    elapsed = time.monotonic() - start
+    end_processes(out, None)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(2) for e in range(3)]
+    assert elapsed >= 600 / 100  # 3 x 200 ticks at 100 ticks/s cannot take less than 6 s
+    ticks = [int(r["tick"]) for r in rows(out)]
+    assert max(ticks) >= 600  # the world's clock, not the robots', ran the show
