@@ -178,7 +178,6 @@ def recording_rows(quick: bool) -> Iterator[dict]:
             "pose_every": pose_every,
             "mb_per_10k_ticks": round(mb, 2),
             "log_ms_per_10k_ticks": round(seconds * 1e3 * 10_000 / ticks),
-            "robot_steps_per_s": 0,
         }
 
 
