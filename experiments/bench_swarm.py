@@ -25,6 +25,7 @@ import zenoh
 
 from swarm_protocol import codec
 from swarm_protocol import node as znode
+from swarm_protocol.files import die_with_parent
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import Act, Sense, WorldStatus
 
@@ -47,6 +48,7 @@ def _spawn(args: list[str], log: Path) -> subprocess.Popen:
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
         start_new_session=True,
+        preexec_fn=die_with_parent,
     )
     fh.close()
     return proc

@@ -33,7 +33,7 @@ from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
-from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
+from swarm_protocol.files import EXIT_WRITE_FAILED, die_with_parent, write_atomic
 from swarm_protocol.keys import Keys
 
 EXTRA_TABLES = ("swarm", "meta")
@@ -114,7 +114,8 @@ class Child:
             stdout=fh,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
-            start_new_session=True,
+            start_new_session=True,  # Ctrl-C reaches the launcher, which stops the children
+            preexec_fn=die_with_parent,  # and if the launcher dies, they die with it
         )
         fh.close()
         if self.on_start is not None:

@@ -10,6 +10,7 @@ import uuid
 
 import pytest
 
+from swarm_protocol.files import die_with_parent
 from tests.integration.conftest import ROOT, rows, wait_for
 
 pytestmark = pytest.mark.integration
@@ -67,6 +68,7 @@ def test_agents_rejoin_after_a_five_second_partition_without_restarting(tmp_path
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            preexec_fn=die_with_parent,  # nothing outlives this test
         )
 
     try:

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -458,3 +459,32 @@ def test_the_realtime_clock_ticks_at_its_rate_and_completes(tmp_path):
     assert elapsed >= 600 / 100  # 3 x 200 ticks at 100 ticks/s cannot take less than 6 s
     ticks = [int(r["tick"]) for r in rows(out)]
     assert max(ticks) >= 600  # the world's clock, not the robots', ran the show
+
+
+def test_a_killed_launcher_leaves_no_process_behind(launched):
+    start, out = launched
+    proc = start(2, "--evaluations", "50", "--steps", "500")
+    wait_for(
+        lambda: (
+            (out / "pids.json").exists()
+            and len(json.loads((out / "pids.json").read_text())["children"]) == 4
+        ),
+        60,
+        "all processes",
+    )
+    children = json.loads((out / "pids.json").read_text())["children"]
+    proc.kill()  # SIGKILL: the launcher cannot clean up
+    proc.wait(timeout=10)
+
+    def all_gone():
+        for pid in children.values():
+            try:
+                os.kill(pid, 0)
+                status = Path(f"/proc/{pid}/status").read_text().lower()
+                if "zombie" not in status:
+                    return False
+            except (ProcessLookupError, FileNotFoundError):
+                continue
+        return True
+
+    wait_for(all_gone, 30, "the children to follow their launcher")
