@@ -135,6 +135,11 @@ class DiscoveryFitness(Fitness):
         }
 
     def set_state(self, row: int, state: dict[str, Any]) -> None:
+        """Restore `get_state`'s dict. Checkpoints written before inheritance ``swarm`` existed
+        hold only ``table``; they resume with no own or received visits (lineage and robot
+        inheritance never use them)."""
         self.tables[row] = SmsTable.from_bytes(state["table"])
-        self.own[row] = SmsTable.from_bytes(state["own"])
-        self.received[row] = {int(s): SmsTable.from_bytes(t) for s, t in state["received"].items()}
+        own = state.get("own")
+        self.own[row] = self._empty() if own is None else SmsTable.from_bytes(own)
+        received = state.get("received", {})
+        self.received[row] = {int(s): SmsTable.from_bytes(t) for s, t in received.items()}

@@ -106,6 +106,11 @@ def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
     for job in discover_jobs(small_run):
         rel = job.directory(Path(".")) / "evaluations.csv"
         assert (out / rel).read_bytes() == (small_run / rel).read_bytes(), rel
+    with open(out / "sessions.csv") as fh:
+        sessions = list(csv.DictReader(fh))
+    assert [s["resumed"] for s in sessions] == ["False", "True"]
+    assert all(s["git_commit"] and s["started_utc"] for s in sessions)
+    assert "the last of 2, see sessions.csv" in (out / "wall_time.txt").read_text()
 
 
 def test_report_writes_table1_claims_model_and_figures(small_run):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from robot_agent.agent import AgentBatch, AgentConfig, robot_seed
+from swarm_protocol import codec
 from swarm_protocol.messages import Sense
 from world_server.world import World
 
@@ -90,6 +91,25 @@ def test_resumed_from_a_checkpoint_a_robot_repeats_its_future_exactly():
     tail, _, _, _ = _continue(fresh, world, sense, 60)
     assert key(head) + key(tail) == key(full)
     assert {r.evaluation for r in tail} == set(range(8, 20))
+
+
+def test_a_discovery_checkpoint_from_before_swarm_inheritance_resumes_exactly():
+    """Checkpoints written before inheritance swarm existed hold only the table; a lineage
+    run resumed from one repeats its future exactly (paper runs were resumed this way)."""
+    ids = [0]
+    full, _, _, _ = run(ids, ["discovery"], seed=3, evaluations=12, steps=60)
+    head, agent, world, sense = run(
+        ids, ["discovery"], seed=3, evaluations=12, steps=60, stop_after=5
+    )
+    state = codec.unpackb(agent.get_state(0))
+    state["fitness"] = {"table": state["fitness"]["table"]}  # the old checkpoint layout
+    state = codec.packb(state)
+    fresh = AgentBatch(
+        ids, ["discovery"], [robot_seed(9, 0)], config=AgentConfig(evaluations=12, steps=60)
+    )
+    fresh.set_state(0, state)
+    tail, _, _, _ = _continue(fresh, world, sense, 60)
+    assert key(head) + key(tail) == key(full)
 
 
 def _continue(agent, world, sense, steps):
