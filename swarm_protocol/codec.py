@@ -54,6 +54,11 @@ from swarm_protocol.errors import MessageError  # noqa: E402
 from swarm_protocol.keys import MAX_ROBOT_ID  # noqa: E402
 
 MAX_ROBOTS_PER_MESSAGE = 100_000
+# wire dtype -> (itself, its native-order twin), built once: dtype construction is not free
+_DTYPES = {
+    name: (_np.dtype(name), _np.dtype(name).newbyteorder("="))
+    for name in ("<f8", "<i8", "<u2", "u1")
+}
 
 
 def _arr(a: _np.ndarray, dtype: str) -> bytes:
@@ -218,17 +223,22 @@ def _array(
     raw = d[key]
     if not isinstance(raw, bytes | bytearray):
         raise MessageError("bad-field", f"{key} must be bytes")
-    size = _np.dtype(dtype).itemsize * int(_np.prod(shape))
+    wire, native = _DTYPES[dtype]
+    size = wire.itemsize * _math.prod(shape)
     if len(raw) != size:
         raise MessageError(
             "wrong-shape", f"{key} holds {len(raw)} bytes, expected {size} for shape {shape}"
         )
-    a = _np.frombuffer(raw, dtype=dtype).reshape(shape).astype(_np.dtype(dtype).newbyteorder("="))
-    if finite and a.dtype.kind == "f":
-        bad = ~_np.isfinite(a)
+    # a writable copy in native byte order (a no-op conversion on little-endian machines)
+    a = _np.frombuffer(raw, dtype=wire).astype(native).reshape(shape)
+    if finite and native.kind == "f":
+        # one reduction on the common path: a sum is finite only if every term is (an
+        # overflowing sum of huge finite values falls through to the exact check)
         if nan_ok:
-            bad &= ~_np.isnan(a)
-        if bad.any():
+            bad = bool(_np.isinf(a).any())
+        else:
+            bad = not _math.isfinite(a.sum()) and not bool(_np.isfinite(a).all())
+        if bad:
             raise MessageError("non-finite", f"{key} has non-finite values")
     return a
 

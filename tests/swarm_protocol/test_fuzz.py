@@ -139,6 +139,30 @@ def test_non_finite_numbers_are_refused(bad):
     assert err.value.kind == "non-finite"
 
 
+def test_huge_finite_numbers_pass_although_their_sum_overflows():
+    act = _valid("act")
+    cmd = np.full_like(act.commands, 1e308)
+    payload = codec.encode(m.Act(act.tick, act.robot_ids, cmd, act.evaluation, act.step, act.done))
+    got = codec.decode(payload, "act", robot_ids=(3, 4))
+    assert (got.commands == 1e308).all()
+
+
+def test_positions_may_be_nan_but_never_infinite():
+    sense = _valid("sense")
+    xy = np.full((2, 2), np.nan)
+    ok = m.Sense(
+        sense.tick, sense.robot_ids, sense.readings, sense.translation_units, sense.rotation_deg, xy
+    )
+    assert np.isnan(codec.decode(codec.encode(ok), "sense", robot_ids=(3, 4)).xy).all()
+    xy[0, 1] = np.inf
+    bad = m.Sense(
+        sense.tick, sense.robot_ids, sense.readings, sense.translation_units, sense.rotation_deg, xy
+    )
+    with pytest.raises(MessageError) as err:
+        codec.decode(codec.encode(bad), "sense", robot_ids=(3, 4))
+    assert err.value.kind == "non-finite"
+
+
 def test_robot_ids_must_match_the_key():
     payload = codec.encode(_valid("eval"))
     with pytest.raises(MessageError) as err:
