@@ -340,6 +340,10 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, stop)
         try:
             node.serve()
+        except zenoh.ZError:
+            if not node.stopping:
+                raise
+            # the signal closed the session mid-tick: the last checkpoint stands
         except OSError as exc:  # a full disk or a vanished run directory
             log.error("cannot write a checkpoint (%s); stopping with the last one intact", exc)
             return EXIT_WRITE_FAILED

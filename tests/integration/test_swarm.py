@@ -169,6 +169,23 @@ def test_an_agent_killed_with_minus_9_is_restarted_and_nothing_is_lost(launched)
     assert time.monotonic() - killed_at < 300
 
 
+def test_an_agent_stopped_with_ctrl_c_exits_quietly_and_resumes(launched):
+    start, out = launched
+    proc = start(2, "--evaluations", "6", "--steps", "300")
+    wait_for(lambda: (out / "checkpoints/robot-1.ckpt").exists(), 120, "robot 1's checkpoint")
+    os.kill(_children(out)["agent-1"], signal.SIGINT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "agent-1 exited with 1; restart 1" in stderr  # unfinished, so restarted
+    assert "Traceback" not in (out / "logs/agent-1.log").read_text()
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(2) for e in range(6)]
+
+
+def _children(out):
+    return json.loads((out / "pids.json").read_text())["children"]
+
+
 def test_the_barrier_drops_a_dead_agent_within_a_second(launched):
     start, out = launched
     start(3, "--evaluations", "50", "--steps", "400")
