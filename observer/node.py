@@ -115,6 +115,8 @@ class ObserverNode:
             ),
         ]
         self._last_tick = 0
+        self._prefix: dict[int, int] = {}
+        self._prefix_seen: set[tuple[int, int]] = set()
         self._progress_pub = session.declare_publisher(keys.observer_progress)
         # announced after the subscribers exist: world and agents answer it by re-sending
         # recent traces and reports, so nothing ends while we are away is lost
@@ -130,10 +132,18 @@ class ObserverNode:
         return len(self.results.written) >= self.expected
 
     def _publish_progress(self) -> None:
-        rows: dict[int, int] = {}
-        for rid, _ in self.results.written:
-            rows[rid] = rows.get(rid, 0) + 1
-        self._progress_pub.put(codec.encode(ObserverProgress(rows)))
+        self._progress_pub.put(codec.encode(ObserverProgress(self.written_prefix())))
+
+    def written_prefix(self) -> dict[int, int]:
+        """Per robot, n such that evaluations 0..n-1 are all written (advanced incrementally)."""
+        written = self.results.written
+        for rid, _ in written - self._prefix_seen:
+            n = self._prefix.get(rid, 0)
+            while (rid, n) in written:
+                n += 1
+            self._prefix[rid] = n
+        self._prefix_seen = set(written)
+        return dict(self._prefix)
 
     def serve(self) -> None:
         flushed = progressed = time.monotonic()

@@ -11,7 +11,6 @@ The liveliness token (lease 1 s) names the robots this agent hosts.
 from __future__ import annotations
 
 import argparse
-import collections
 import contextlib
 import logging
 import queue
@@ -36,10 +35,14 @@ from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.keys import Keys, check_id
 from swarm_protocol.messages import EvalReport, Sense, SmsShare
+from swarm_protocol.pending import Pending
 from swarm_protocol.robot import RobotConfig
 
 log = logging.getLogger("robot_agent")
 LEASE_MS = 1000
+# reports kept per robot for an observer that is away (about 150 bytes each, and they ride in
+# the robot's checkpoint): 10,000 evaluations of downtime before the oldest go
+PENDING_PER_ROBOT = 10_000
 
 
 class AgentNode:
@@ -64,7 +67,9 @@ class AgentNode:
         # its last evaluation boundary (initial, resumed, or last checkpointed)
         self.boundary = [agent.get_state(row) for row in range(agent.k)]
         self._incarnation: int | None = None
-        self._sent: dict[int, collections.deque] = {r: collections.deque(maxlen=256) for r in ids}
+        # every report not yet acknowledged by the observer, re-sent if it restarts
+        self._pending: Pending[EvalReport] = Pending(PENDING_PER_ROBOT * len(ids))
+        self._acked: dict[int, int] | None = None
         self._observer_joined = threading.Event()
         self._progress: dict[int, int] | None = None
         self._progress_sub = session.declare_subscriber(keys.observer_progress, self._on_progress)
@@ -128,35 +133,53 @@ class AgentNode:
             self.agent.set_state(row, saved["agent"])
             self.boundary[row] = saved["agent"]
             self.outbox[rid] = [EvalReport(**r) for r in saved["reports"]]
+            for r in self.outbox[rid]:
+                self._pending.add(rid, r.evaluation, r)
             log.info("robot %d resumes at evaluation %d", rid, int(self.agent.evaluation[row]))
 
     def _checkpoint(self, reports: list[EvalReport]) -> None:
         by_robot: dict[int, list[EvalReport]] = {}
         for r in reports:
             by_robot.setdefault(r.robot_id, []).append(r)
+        self._acknowledge()
         for rid, reps in by_robot.items():
             self.outbox[rid] = reps
+            for r in reps:
+                if not self._pending.add(rid, r.evaluation, r) and self._pending.evicted == 1:
+                    log.warning(
+                        "the observer has acknowledged none of the last %d reports; "
+                        "the oldest are no longer kept for it",
+                        self._pending.limit,
+                    )
             row = self.agent.robot_ids.index(rid)
             self.boundary[row] = self.agent.get_state(row)
             if self.checkpoint_dir is None:
                 continue
-            state = {"agent": self.boundary[row], "reports": [r.__dict__ for r in reps]}
-            write_atomic(self._path(rid), codec.packb(state))
+            # the unacknowledged reports travel with the checkpoint, so a restarted agent can
+            # still give them to an observer that was away
+            unacked = [r.__dict__ for r in self._pending.of(rid)]
+            write_atomic(
+                self._path(rid), codec.packb({"agent": self.boundary[row], "reports": unacked})
+            )
+
+    def _acknowledge(self) -> None:
+        rows = self._progress
+        if rows is not None and rows is not self._acked:
+            self._pending.acknowledge(rows)
+            self._acked = rows
 
     def _publish_outbox(self) -> None:
         for rid, reps in self.outbox.items():
             for r in reps:
-                payload = codec.encode(r)
-                self._eval_pubs[rid].put(payload)
-                self._sent[rid].append(payload)
+                self._eval_pubs[rid].put(codec.encode(r))
         self.outbox = {}
 
     def _resend(self) -> None:
-        """A (re)started observer asked: send the recent reports again (it keeps one each)."""
+        """A (re)started observer asked: send every report it has not acknowledged again."""
         self._observer_joined.clear()
-        for rid, payloads in self._sent.items():
-            for payload in payloads:
-                self._eval_pubs[rid].put(payload)
+        self._acknowledge()
+        for rid, _, report in self._pending:
+            self._eval_pubs[rid].put(codec.encode(report))
 
     def _roll_back_if_replaced(self, sense: Sense) -> None:
         """The world placed our robots again (it restarted, or we rejoined): the evaluations

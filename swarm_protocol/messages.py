@@ -122,8 +122,10 @@ class WorldStatus:
 
 @dataclass(frozen=True)
 class ObserverProgress:
-    """observer -> agents, every second: how many evaluations of each robot it has written,
-    so a finished agent knows when it may leave (its last reports are safe)."""
+    """observer -> world and agents, every second: for each robot, n such that its
+    evaluations 0..n-1 are all written. Senders keep what they sent until it is acknowledged
+    here (to re-send it to a restarted observer), and a finished agent leaves once its last
+    reports are safe."""
 
     rows: dict[int, int]
     version: int = PROTOCOL_VERSION

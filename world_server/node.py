@@ -18,7 +18,6 @@ the counters are in the `WorldStatus` published every second.
 from __future__ import annotations
 
 import argparse
-import collections
 import logging
 import os
 import queue
@@ -36,12 +35,23 @@ from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.keys import Keys
-from swarm_protocol.messages import Act, Sense, TraceMessage, WorldSnapshot, WorldStatus
+from swarm_protocol.messages import (
+    Act,
+    ObserverProgress,
+    Sense,
+    TraceMessage,
+    WorldSnapshot,
+    WorldStatus,
+)
+from swarm_protocol.pending import Pending
 from swarm_protocol.robot import RobotConfig
 from world_server.trace import VisitTracker
 from world_server.world import World, WorldConfig
 
 log = logging.getLogger("world_server")
+# traces kept for an observer that is away (0.1-2 kB each): past this many unacknowledged
+# ones the oldest go, counted as drops of kind "trace-unacknowledged"
+PENDING_TRACES = 100_000
 
 
 @dataclass
@@ -104,7 +114,8 @@ class WorldNode:
         # carries changes whenever this world (or a restarted one) places an agent's robots.
         self._epoch = int.from_bytes(os.urandom(5), "little") << 16
         self._joins = 0
-        self._history: collections.deque = collections.deque(maxlen=4096)  # recent traces
+        # every published trace the observer has not acknowledged, re-sent if it restarts
+        self._history: Pending[bytes] = Pending(PENDING_TRACES)
         self.stopping = False
         k = self.keys
         self._trans = np.zeros(0)
@@ -125,6 +136,10 @@ class WorldNode:
         )
         self._observer = session.liveliness().declare_subscriber(
             k.observer_alive, self._on_observer
+        )
+        self._progress = session.declare_subscriber(
+            k.observer_progress,
+            lambda s: self.events.put(("progress", "", s.payload.to_bytes())),
         )
         self._status_pub = session.declare_publisher(k.status)
         self._snapshot_pub = session.declare_publisher(
@@ -218,10 +233,18 @@ class WorldNode:
 
     def _handle(self, event: tuple, *, waiting: set[str] | None = None) -> None:
         kind = event[0]
-        if kind == "observer":  # a (re)started observer: send it the recent traces again
-            for robot_id, payload in list(self._history):
+        if kind == "observer":  # a (re)started observer: send it the unacknowledged traces
+            for robot_id, _, payload in self._history:
                 self._trace_pub(robot_id).put(payload)
-            log.info("re-sent %d recent traces to a new observer", len(self._history))
+            log.info("re-sent %d unacknowledged traces to a new observer", len(self._history))
+        elif kind == "progress":
+            try:
+                progress = codec.decode(event[2], "progress")
+            except MessageError as err:
+                self.drops.add(err)
+                return
+            assert isinstance(progress, ObserverProgress)
+            self._history.acknowledge(progress.rows)
         elif kind == "alive":
             _, sample_kind, key = event
             if sample_kind == zenoh.SampleKind.PUT:
@@ -390,7 +413,14 @@ class WorldNode:
             )
             payload = codec.encode(msg)
             self._trace_pub(robot_id).put(payload)
-            self._history.append((robot_id, payload))
+            if not self._history.add(robot_id, int(self._eval_of[i]), payload):
+                self.drops.add(
+                    MessageError(
+                        "trace-unacknowledged",
+                        f"the observer has acknowledged none of the last {PENDING_TRACES} "
+                        "traces; the oldest are no longer kept for it",
+                    )
+                )
         self._step_of[ends] = -1  # handled: a stalled agent's old act must not end it twice
         if len(ends) and self.run.protocol == "paper":
             self.world.reset(ends)

@@ -71,6 +71,38 @@ def test_observer_killed_and_restarted_continues_its_files(launched):
     assert series == 18
 
 
+def _evaluation_of(checkpoint):
+    try:
+        saved = codec.unpackb(checkpoint.read_bytes())
+    except (OSError, ValueError):
+        return -1
+    return codec.unpackb(saved["agent"])["evaluation"]
+
+
+def test_an_observer_away_for_hundreds_of_evaluations_loses_no_row(launched):
+    """Frozen while both robots run 300+ evaluations, then killed and restarted: world and
+    agents kept every trace and report it had not acknowledged, and give them all again."""
+    start, out = launched
+    proc = start(2, "--evaluations", "400", "--steps", "20", "--mode", "isolated")
+    wait_for(lambda: len(rows(out)) >= 2, 180, "the first evaluations")
+    observer = _children(out)["observer"]
+    os.kill(observer, signal.SIGSTOP)
+    try:
+        for robot in (0, 1):
+            wait_for(
+                lambda r=robot: _evaluation_of(out / f"checkpoints/robot-{r}.ckpt") >= 300,
+                240,
+                f"robot {robot} to run 300 evaluations",
+            )
+        assert len(rows(out)) < 100  # the frozen observer wrote nothing meanwhile
+    finally:
+        os.kill(observer, signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=400)
+    assert proc.returncode == 0, stderr[-3000:]
+    _csv_is_whole(out / "evaluations.csv")
+    _exactly_once(out, 2, 400)
+
+
 @contextlib.contextmanager
 def small_disk(path, size):
     path.mkdir()
