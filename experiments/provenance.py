@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import datetime as dt
 import platform
 import subprocess
@@ -66,3 +67,33 @@ def meta_table(seed: int, runs: int) -> dict:
         "seed_rule": "run k of every (arena, fitness) uses "
         "numpy.random.SeedSequence(entropy=seed, spawn_key=(k,))",
     }
+
+
+SESSION_FIELDS = ("started_utc", "git_commit", "host", "resumed")
+
+
+def record_session(out: Path, resumed: bool) -> None:
+    """Append this invocation to ``sessions.csv``: a resumed experiment says which commits and
+    hosts wrote it, and when each session started."""
+    path = out / "sessions.csv"
+    new = not path.exists()
+    with open(path, "a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=SESSION_FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerow(
+            {
+                "started_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+                "git_commit": git_commit(),
+                "host": platform.node(),
+                "resumed": resumed,
+            }
+        )
+
+
+def read_sessions(out: Path) -> list[dict]:
+    path = out / "sessions.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))

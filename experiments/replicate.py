@@ -10,11 +10,8 @@ resumes from what is there and ends with the same results as an uninterrupted ru
 from __future__ import annotations
 
 import argparse
-import csv
-import datetime as dt
 import multiprocessing as mp
 import os
-import platform
 import shutil
 import sys
 import time
@@ -27,7 +24,7 @@ from tqdm import tqdm
 
 from experiments.analysis import write_summary
 from experiments.config import ExperimentConfig, load_config, to_toml
-from experiments.provenance import git_commit, meta_table
+from experiments.provenance import meta_table, read_sessions, record_session
 from experiments.runner import Job, run_arena
 from robot_agent.fitness import FITNESSES
 from swarm_protocol.errors import ConfigError
@@ -184,36 +181,6 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0
-
-
-SESSION_FIELDS = ("started_utc", "git_commit", "host", "resumed")
-
-
-def record_session(out: Path, resumed: bool) -> None:
-    """Append this invocation to ``sessions.csv``: a resumed experiment says which commits and
-    hosts wrote it, and when each session started."""
-    path = out / "sessions.csv"
-    new = not path.exists()
-    with open(path, "a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=SESSION_FIELDS)
-        if new:
-            writer.writeheader()
-        writer.writerow(
-            {
-                "started_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-                "git_commit": git_commit(),
-                "host": platform.node(),
-                "resumed": resumed,
-            }
-        )
-
-
-def read_sessions(out: Path) -> list[dict]:
-    path = out / "sessions.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def execute(jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int) -> None:

@@ -28,6 +28,7 @@ from experiments.analysis import (
 )
 from experiments.config import load_config
 from experiments.figures import fitness_curves, visit_maps
+from experiments.provenance import read_sessions
 from observer.metrics import SELECTIONS, goal_stats, mean_std
 from swarm_protocol.errors import ConfigError
 from world_server.arena import load_arena
@@ -387,6 +388,19 @@ def model_md(runs: list[RunData], arenas: list[str], fitnesses: list[str], metri
     return "\n".join(lines) + "\n"
 
 
+def _sessions_lines(root: Path) -> list[str]:
+    sessions = read_sessions(root)
+    if len(sessions) < 2:
+        return []
+    lines = [f"- written in {len(sessions)} sessions (stopped and resumed; sessions.csv):"]
+    lines += [
+        f"  - {s['started_utc']}, commit `{s['git_commit'][:12]}` on {s['host']}"
+        + (" (resumed)" if s["resumed"] == "True" else "")
+        for s in sessions
+    ]
+    return lines
+
+
 def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: float) -> str:
     meta = extras.get("meta", {})
     exp = extras.get("experiment", {})
@@ -405,6 +419,7 @@ def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: 
         f"- command: `{meta.get('command', '?')}`",
         f"- commit: `{meta.get('git_commit', '?')}`, created {meta.get('created', '?')}",
         f"- wall time of the runs: {wall}; this report: {elapsed:.0f} s",
+        *_sessions_lines(root),
         f"- run budget: {model['run']['evaluations']} evaluations x "
         f"{model['run']['steps']} steps, protocol {model['run']['protocol']}, "
         f"seed {model['run']['seed']}",

@@ -111,6 +111,10 @@ def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
     assert [s["resumed"] for s in sessions] == ["False", "True"]
     assert all(s["git_commit"] and s["started_utc"] for s in sessions)
     assert "the last of 2, see sessions.csv" in (out / "wall_time.txt").read_text()
+    report = [sys.executable, "-m", "experiments", "report", str(out)]
+    subprocess.run(report, cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
+    index = (out / "report/index.md").read_text()
+    assert "written in 2 sessions" in index and "(resumed)" in index
 
 
 def test_report_writes_table1_claims_model_and_figures(small_run):
