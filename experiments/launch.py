@@ -27,6 +27,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table
 from robot_agent.fitness import FITNESSES
@@ -35,6 +37,7 @@ from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
 from swarm_protocol.files import EXIT_WRITE_FAILED, die_with_parent, write_atomic
 from swarm_protocol.keys import Keys
+from swarm_protocol.messages import ObserverProgress
 
 EXTRA_TABLES = ("swarm", "meta")
 
@@ -392,6 +395,7 @@ def supervise(
 ) -> bool:
     """Run until every agent finished and the observer wrote its summary; True if complete."""
     status_q: queue.SimpleQueue = queue.SimpleQueue()
+    progress_q: queue.SimpleQueue = queue.SimpleQueue()
     secure = args.secure
     opts = (
         znode.SessionOptions("client", config_file=secure / "monitor.json5")
@@ -403,9 +407,12 @@ def supervise(
         sub = session.declare_subscriber(
             Keys(run_id).status, lambda s: status_q.put(s.payload.to_bytes())
         )
+        progress_sub = session.declare_subscriber(
+            Keys(run_id).observer_progress, lambda s: progress_q.put(s.payload.to_bytes())
+        )
+        bar = RunProgress(robots * evaluations)
         joined_by = time.monotonic() + args.startup_timeout
         all_joined = False
-        last_print = 0.0
         status = None
         while not stop_requested["flag"]:
             while True:
@@ -415,6 +422,15 @@ def supervise(
                     break
                 except MessageError:
                     continue
+            while True:
+                try:
+                    progress = codec.decode(progress_q.get_nowait(), "progress")
+                except queue.Empty:
+                    break
+                except MessageError:
+                    continue
+                assert isinstance(progress, ObserverProgress)
+                bar.written(sum(min(n, evaluations) for n in progress.rows.values()))
             if status is not None and not all_joined and len(status.robot_ids) >= robots:
                 all_joined = True
                 print(f"all {robots} robots joined at tick {status.tick}", file=sys.stderr)
@@ -447,6 +463,7 @@ def supervise(
             if not observer.alive and observer.proc.returncode != 0:
                 restart_or_fail(observer, args, "the observer")  # it resumes its files
             elif not observer.alive:  # exit 0: every robot's evaluations are written
+                bar.written(robots * evaluations)
                 deadline = time.monotonic() + 30
                 for a in agents:
                     if a.alive:
@@ -456,16 +473,55 @@ def supervise(
                             continue
                     a.finished = a.finished or a.proc.returncode == 0
                 return observer.proc.returncode == 0 and all(a.finished for a in agents)
-            if time.monotonic() - last_print > 5 and status is not None:
-                last_print = time.monotonic()
+            if status is not None:
                 done = sum(a.finished for a in agents)
-                print(
-                    f"tick {status.tick}: {len(status.robot_ids)} robots, "
-                    f"{status.ticks_per_s:.0f} ticks/s, {done}/{len(agents)} agents done",
-                    file=sys.stderr,
+                bar.status(
+                    status.tick, len(status.robot_ids), status.ticks_per_s, done, len(agents)
                 )
             time.sleep(0.1)
         return False
     finally:
+        bar.close()
+        progress_sub.undeclare()
         sub.undeclare()
         session.close()
+
+
+class RunProgress:
+    """Evaluations written by the observer out of the run's total: a tqdm bar (with the
+    time left) on a terminal, a line every 5 s otherwise (logs, CI)."""
+
+    def __init__(self, total: int, *, every_s: float = 5.0) -> None:
+        self.total = total
+        self.done = 0
+        self.every_s = every_s
+        self._last = 0.0
+        self._line = ""
+        self._bar = (
+            tqdm(total=total, desc="evaluations written", unit="eval", dynamic_ncols=True)
+            if sys.stderr.isatty()
+            else None
+        )
+
+    def written(self, n: int) -> None:
+        if n > self.done and self._bar is not None:
+            self._bar.update(n - self.done)
+        self.done = max(self.done, n)
+
+    def status(self, tick: int, robots: int, ticks_per_s: float, done: int, agents: int) -> None:
+        self._line = (
+            f"tick {tick}: {robots} robots, {ticks_per_s:.0f} ticks/s, {done}/{agents} agents done"
+        )
+        if self._bar is not None:
+            if time.monotonic() - self._last > 1.0:  # the bar redraws at most once a second
+                self._last = time.monotonic()
+                self._bar.set_postfix_str(self._line)
+        elif time.monotonic() - self._last > self.every_s:
+            self._last = time.monotonic()
+            print(f"{self._line}, {self.done}/{self.total} evaluations written", file=sys.stderr)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+        elif self._line:
+            print(f"{self._line}, {self.done}/{self.total} evaluations written", file=sys.stderr)

@@ -3,6 +3,7 @@ in-process runner, an agent killed with -9, garbage on every key."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -32,6 +33,7 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert proc.returncode == 0, proc.stderr[-3000:]
         assert proc.stdout.strip() == str(out)
         assert "rerun" in proc.stderr and "complete" in proc.stderr
+        assert re.search(r"tick \d+: \d+ robots, .*, 6/6 evaluations written", proc.stderr)
         for name in ("config.toml", "evaluations.csv", "recording.rrd", "summary.json"):
             assert (out / name).exists(), name
         got = {(int(r["robot_id"]), int(r["evaluation"])) for r in rows(out)}
