@@ -194,6 +194,12 @@ def _float(d: dict, key: str, *, allow_nan: bool = False) -> float:
 
 def _robots(d: dict, expected: tuple[int, ...] | None) -> tuple[int, ...]:
     r = d["robots"]
+    if expected is not None and isinstance(r, list) and len(r) == len(expected):
+        expected = tuple(expected)
+        if tuple(r) == expected:
+            # the common case, in one comparison: the agent's own (validated) ids; returning
+            # them, not `r`, keeps a value-equal bool or float out of the message
+            return expected
     if (
         not isinstance(r, list)
         or not 0 < len(r) <= MAX_ROBOTS_PER_MESSAGE
