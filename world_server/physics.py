@@ -113,6 +113,7 @@ class Physics:
         self._vel_buf = pb.Buffer()
         self._vel = np.zeros(0)
         self._active = np.zeros(0, dtype=bool)
+        self._stale = False  # robots came or went: native order and buffers to rebuild
         if mode == "shared":
             self._add_copy()
 
@@ -124,7 +125,15 @@ class Physics:
     @property
     def active(self) -> np.ndarray:
         """Which robot indices hold a robot (a read-only view)."""
+        self._sync()
         return self._active
+
+    def next_index(self) -> int:
+        """The index the next `add_robot` gets: the first freed one, else a new one."""
+        try:
+            return self._bodies.index(None)
+        except ValueError:
+            return len(self._bodies)
 
     def add_robot(self, xy: tuple[float, float]) -> int:
         """Add a robot at local position `xy`; returns its index (a freed index is reused)."""
@@ -139,7 +148,7 @@ class Physics:
         self._copy_of[idx] = copy
         self._offsets[idx] = self._copy_offset(copy)
         self._spawn(idx, xy)
-        self._reorder()
+        self._stale = True
         return idx
 
     def remove_robot(self, idx: int) -> None:
@@ -147,7 +156,7 @@ class Physics:
         if self.mode == "isolated":
             self._copies[self._copy_of[idx]] = False
         self._copy_of[idx] = -1
-        self._reorder()
+        self._stale = True
 
     def place(self, indices: np.ndarray | list[int], xy: np.ndarray) -> None:
         """Put robots `indices` at local positions `xy` (k, 2), at rest.
@@ -160,10 +169,11 @@ class Physics:
         for idx, p in zip(indices, xy, strict=True):
             self._despawn(int(idx))
             self._spawn(int(idx), p)
-        self._reorder()
+        self._stale = True
 
     def positions(self) -> np.ndarray:
         """Local positions (capacity, 2); removed robots read NaN."""
+        self._sync()
         native = self._get_positions()[: len(self._order)]
         if self._identity:
             return native - self._offsets  # a fresh C-contiguous (N, 2) array
@@ -173,6 +183,7 @@ class Physics:
 
     def step(self, velocity: np.ndarray) -> np.ndarray:
         """Move every robot by `velocity` (capacity, 2) units/step; returns local positions."""
+        self._sync()
         n = len(self._order)
         vel = self._vel.reshape(-1, 2)
         vel[:n] = velocity if self._identity else velocity[self._order]
@@ -226,12 +237,14 @@ class Physics:
         self._segments.extend(new)
         self._copies.append(True)
         if self._hash_cells < _hash_size(len(self._copies), self.mode):
-            self._rebuild_hash()
+            # grown geometrically, for twice the copies: each rebuild re-adds every wall, so
+            # resizing for each new copy would make adding N copies cost N^2
+            self._rebuild_hash(_hash_size(2 * len(self._copies), self.mode))
         else:
             self.space.add(*new)
         return copy
 
-    def _rebuild_hash(self) -> None:
+    def _rebuild_hash(self, cells: int) -> None:
         """Size pymunk's spatial hash to the copies, re-inserting the walls in canonical order.
 
         A hash cell is one arena copy (isolated) or four robot radii (shared). Bins list shapes
@@ -241,7 +254,7 @@ class Physics:
         present = [s for s in self._segments if s.space is not None]
         if present:
             self.space.remove(*present)
-        self._hash_cells = _hash_size(len(self._copies), self.mode)
+        self._hash_cells = cells
         cell = self.pitch if self.mode == "isolated" else 4 * self.radius
         self.space.use_spatial_hash(cell, self._hash_cells)
         self.space.add(*self._segments)
@@ -249,6 +262,13 @@ class Physics:
     def _copy_offset(self, copy: int) -> np.ndarray:
         col, row = copy % self.columns, copy // self.columns
         return np.array([_BINADE + col * self.pitch, _BINADE + row * self.pitch]) + self._shift
+
+    def _sync(self) -> None:
+        """Rebuild the native order once after any number of adds, removals or placements
+        (rebuilding after each would make adding N robots cost N^2)."""
+        if self._stale:
+            self._reorder()
+            self._stale = False
 
     def _reorder(self) -> None:
         """Map pymunk's native body order (dynamic bodies first) to robot indices."""

@@ -124,11 +124,7 @@ class World:
         """Add a robot at its start pose; returns its index. In a shared arena `start_slot`
         picks its start position (by default its index), so a networked robot can keep the
         same start whatever the order robots join in."""
-        idx = (
-            self.physics.capacity
-            if self.physics.active.all()
-            else int(np.flatnonzero(~self.physics.active)[0])
-        )
+        idx = self.physics.next_index()
         if start_slot is not None:
             self._start_slot[idx] = start_slot
         xy, heading = self.start_pose(idx)

@@ -195,3 +195,30 @@ def test_a_step_result_is_not_changed_by_a_later_reset():
     world.reset([0])
     assert np.array_equal(res.xy, before[0]) and np.array_equal(res.heading_rad, before[1])
     assert np.array_equal(world.xy[0], world.arena.start_xy)
+
+
+def test_adding_a_thousand_robots_rebuilds_the_hash_and_native_order_only_a_few_times(
+    monkeypatch,
+):
+    """Each rebuild re-adds every wall of every copy, so adding N isolated robots one by one
+    must not rebuild per robot (that made 1024 runs take 20 s to set up)."""
+    from world_server.physics import Physics
+
+    calls = {"hash": 0, "order": 0}
+    hash_, order = Physics._rebuild_hash, Physics._reorder
+
+    def counting(name, fn):
+        def wrapped(self, *args):
+            calls[name] += 1
+            return fn(self, *args)
+
+        return wrapped
+
+    monkeypatch.setattr(Physics, "_rebuild_hash", counting("hash", hash_))
+    monkeypatch.setattr(Physics, "_reorder", counting("order", order))
+    world = World("hard")
+    world.add_robots(1000)
+    world.step(np.zeros((1000, 2)))
+    assert calls["hash"] <= 8  # geometric growth: log2(1000 / 15) + 1
+    assert calls["order"] == 1  # once, when the robots are first stepped
+    assert world.active.all() and len(world.xy) == 1000
