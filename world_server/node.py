@@ -66,6 +66,7 @@ class Member:
     incarnation: int = 0
     probed_at: float = 0.0
     probe_tick: int = -1
+    finished: bool = False  # its robots did all their evaluations: no senses, no waiting
 
 
 class Drops:
@@ -290,6 +291,12 @@ class WorldNode:
         self._step_of[member.index] = act.step
         self._eval_of[member.index] = act.evaluation
         self._done_of[member.index] = act.done
+        if act.done.all() and not member.finished:
+            # the agent now only waits for the observer: waiting for its acts would stall
+            # every other robot for the act timeout
+            member.finished, member.in_barrier = True, False
+            self._barrier_of[member.index] = False
+            log.info("agent %s finished: out of the barrier", agent_id)
         if waiting is not None:
             waiting.discard(agent_id)
 
@@ -335,6 +342,8 @@ class WorldNode:
     def _send_senses(self) -> None:
         now = time.monotonic()
         for m in self.members.values():
+            if m.finished:
+                continue
             if self.clock == "lockstep" and not m.in_barrier:
                 if now - m.probed_at < 1.0:
                     continue

@@ -34,6 +34,10 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert proc.stdout.strip() == str(out)
         assert "rerun" in proc.stderr and "complete" in proc.stderr
         assert re.search(r"tick \d+: \d+ robots, .*, 6/6 evaluations written", proc.stderr)
+        world_log = (out / "logs/world.log").read_text()
+        # a finished agent leaves the barrier at once: nobody waits for it to time out
+        assert world_log.count("finished: out of the barrier") == 3
+        assert "missed tick" not in world_log
         for name in ("config.toml", "evaluations.csv", "recording.rrd", "summary.json"):
             assert (out / name).exists(), name
         got = {(int(r["robot_id"]), int(r["evaluation"])) for r in rows(out)}
