@@ -40,6 +40,9 @@ from swarm_protocol.keys import Keys
 from swarm_protocol.messages import ObserverProgress
 
 EXTRA_TABLES = ("swarm", "meta")
+# once every agent has finished (they wait --observer-wait for the observer's word first),
+# how long the observer still gets to write its last rows before the run ends INCOMPLETE
+OBSERVER_GRACE_S = 15.0
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -86,6 +89,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="lockstep: seconds the world waits for an agent before leaving it out",
     )
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds")
+    p.add_argument(
+        "--observer-wait",
+        type=float,
+        default=120.0,
+        help="seconds finished agents wait for the observer to write their last reports; "
+        "an observer still short of rows some seconds later ends the run INCOMPLETE",
+    )
     p.add_argument("--force", action="store_true", help="overwrite a different run")
     p.add_argument(
         "--secure",
@@ -311,6 +321,8 @@ def run(args: argparse.Namespace) -> int:
                 config,
                 "--checkpoint-dir",
                 str(out / "checkpoints"),
+                "--observer-wait",
+                str(args.observer_wait),
                 *zenoh_args(f"agent-{i * k}", "client"),
             ],
             logs / f"agent-{i * k}.log",
@@ -413,6 +425,7 @@ def supervise(
         bar = RunProgress(robots * evaluations)
         joined_by = time.monotonic() + args.startup_timeout
         all_joined = False
+        agents_done_at = None
         status = None
         while not stop_requested["flag"]:
             while True:
@@ -439,6 +452,14 @@ def supervise(
                     f"only {0 if status is None else len(status.robot_ids)} of "
                     f"{robots} robots joined within {args.startup_timeout} s"
                 )
+            if all(a.finished for a in agents) and observer.alive:
+                # the agents gave up waiting for the observer: rows are missing for good
+                agents_done_at = agents_done_at or time.monotonic()
+                if time.monotonic() - agents_done_at > OBSERVER_GRACE_S:
+                    raise RuntimeError(
+                        f"every agent finished, but the observer has reported only "
+                        f"{bar.done} of {robots * evaluations} evaluations; see {observer.log}"
+                    )
             for a in agents:
                 if a.finished or a.alive:
                     continue

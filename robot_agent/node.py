@@ -59,6 +59,7 @@ class AgentNode:
         self.agent_id = agent_id
         self.checkpoint_dir = checkpoint_dir
         self.stopping = False
+        self.observer_wait_s = 120.0  # how long finished robots wait for the observer's word
         self.drops: dict[str, int] = {}
         self.outbox: dict[int, list[EvalReport]] = {}
         self._sms_in: queue.SimpleQueue = queue.SimpleQueue()
@@ -276,10 +277,10 @@ class AgentNode:
                 self._linger()
                 return
 
-    def _linger(self, timeout_s: float = 120.0) -> None:
+    def _linger(self) -> None:
         """Stay until the observer has written every evaluation of our robots (re-sending if
         it restarts meanwhile), so the last reports are not lost with this process."""
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + self.observer_wait_s
         want = self.agent.config.evaluations
         while not self.stopping and time.monotonic() < deadline:
             if self._observer_joined.is_set():
@@ -304,6 +305,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fitness", required=True, choices=sorted(FITNESSES))
     p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
     p.add_argument("--checkpoint-dir", type=Path, default=None)
+    p.add_argument(
+        "--observer-wait",
+        type=float,
+        default=120.0,
+        help="seconds a finished agent waits for the observer to confirm its reports",
+    )
     p.add_argument("--agent-id", default=None, help="default: agent-<robot-id>")
     p.add_argument("--log-level", default="INFO")
     znode.add_arguments(p, role="client")
@@ -350,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         node = AgentNode(
             session, keys, agent, agent_id=agent_id, checkpoint_dir=args.checkpoint_dir
         )
+        node.observer_wait_s = args.observer_wait
         node.resume()
         if agent.done.all():
             log.info("robots %s had already finished", ids)

@@ -103,6 +103,23 @@ def test_an_observer_away_for_hundreds_of_evaluations_loses_no_row(launched):
     _exactly_once(out, 2, 400)
 
 
+def test_an_observer_that_never_comes_back_ends_the_run_incomplete_not_hung(launched):
+    """The agents finish and give up waiting for a frozen observer; the launcher then stops
+    everything and says the run is INCOMPLETE instead of waiting for ever."""
+    start, out = launched
+    proc = start(2, "--evaluations", "3", "--steps", "200", "--observer-wait", "3")
+    wait_for(lambda: len(rows(out)) >= 1, 180, "the first evaluation")
+    children = _children(out)
+    os.kill(children["observer"], signal.SIGSTOP)
+    _, stderr = proc.communicate(timeout=180)
+    assert proc.returncode == 1, stderr[-3000:]
+    assert "every agent finished, but the observer has reported only" in stderr
+    assert "run INCOMPLETE" in stderr
+    for pid in children.values():  # the frozen observer included
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
 @contextlib.contextmanager
 def small_disk(path, size):
     path.mkdir()
