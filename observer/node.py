@@ -88,7 +88,11 @@ class ObserverNode:
                 sms_count=int(row["sms_count"]),
                 restarts=int(row["restarts"]),
             )
+        # per robot, n such that its evaluations 0..n-1 are all written (what agents and
+        # world are told each second), advanced as rows are written
+        self._prefix: dict[int, int] = {}
         for rid in sorted({r for r, _ in self.results.written}):
+            self._advance_prefix(rid)
             for cells in self.results.visits(rid):
                 self.recorder.add_visits(coarsen(cells, self.fine, self.grid))
         self._heat_dirty = bool(self.results.written)
@@ -115,8 +119,6 @@ class ObserverNode:
             ),
         ]
         self._last_tick = 0
-        self._prefix: dict[int, int] = {}
-        self._prefix_seen: set[tuple[int, int]] = set()
         self._progress_pub = session.declare_publisher(keys.observer_progress)
         # announced after the subscribers exist: world and agents answer it by re-sending
         # recent traces and reports, so nothing ends while we are away is lost
@@ -132,18 +134,13 @@ class ObserverNode:
         return len(self.results.written) >= self.expected
 
     def _publish_progress(self) -> None:
-        self._progress_pub.put(codec.encode(ObserverProgress(self.written_prefix())))
+        self._progress_pub.put(codec.encode(ObserverProgress(dict(self._prefix))))
 
-    def written_prefix(self) -> dict[int, int]:
-        """Per robot, n such that evaluations 0..n-1 are all written (advanced incrementally)."""
-        written = self.results.written
-        for rid, _ in written - self._prefix_seen:
-            n = self._prefix.get(rid, 0)
-            while (rid, n) in written:
-                n += 1
-            self._prefix[rid] = n
-        self._prefix_seen = set(written)
-        return dict(self._prefix)
+    def _advance_prefix(self, rid: int) -> None:
+        n = self._prefix.get(rid, 0)
+        while (rid, n) in self.results.written:
+            n += 1
+        self._prefix[rid] = n
 
     def serve(self) -> None:
         flushed = progressed = time.monotonic()
@@ -198,6 +195,7 @@ class ObserverNode:
             **evaluation_row(rep, tr, cells_visited=len(cells_metric), tick=tr.tick),
         }
         self.results.append(row, tr.fine_cells)
+        self._advance_prefix(rid)
         self.recorder.log_evaluation(
             robot_id=rid,
             evaluation=evaluation,
