@@ -11,7 +11,6 @@ in-process experiment. A restarted observer continues the same files and records
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -279,24 +278,13 @@ def _mean_std_dict(values: list[float]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m observer",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--run-id", required=True)
+    p = znode.node_parser("python -m observer", __doc__, role="client")
     p.add_argument("--out", type=Path, required=True, help="the run directory")
     p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
     p.add_argument("--robots", type=int, required=True, help="robots expected")
     p.add_argument("--pose-every", type=int, default=10, help="ticks between logged poses")
-    p.add_argument("--log-level", default="INFO")
-    znode.add_arguments(p, role="client")
     args = p.parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level,
-        stream=sys.stderr,
-        format="%(asctime)s observer %(levelname)s %(message)s",
-    )
+    znode.setup_logging(args.log_level, "observer")
     try:
         parts = load_sections(
             args.config, {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig}

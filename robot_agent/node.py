@@ -10,7 +10,6 @@ The liveliness token (lease 1 s) names the robots this agent hosts.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import queue
@@ -294,12 +293,7 @@ class AgentNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m robot_agent",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--run-id", required=True)
+    p = znode.node_parser("python -m robot_agent", __doc__, role="client")
     p.add_argument("--robot-id", type=int, required=True, help="the first robot hosted")
     p.add_argument("--robots", type=int, default=1, help="K robots: robot-id .. robot-id+K-1")
     p.add_argument("--fitness", required=True, choices=sorted(FITNESSES))
@@ -312,14 +306,8 @@ def main(argv: list[str] | None = None) -> int:
         help="seconds a finished agent waits for the observer to confirm its reports",
     )
     p.add_argument("--agent-id", default=None, help="default: agent-<robot-id>")
-    p.add_argument("--log-level", default="INFO")
-    znode.add_arguments(p, role="client")
     args = p.parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level,
-        stream=sys.stderr,
-        format=f"%(asctime)s agent-{args.robot_id} %(levelname)s %(message)s",
-    )
+    znode.setup_logging(args.log_level, f"agent-{args.robot_id}")
     try:
         parts = load_sections(
             args.config,

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -30,6 +32,25 @@ class SessionOptions:
     config_file: Path | None = None
     lease_ms: int | None = None  # an agent announces a short lease so a freeze is seen fast
     extra: dict[str, str] = field(default_factory=dict)  # raw json5 inserts, for tests
+
+
+def node_parser(prog: str, doc: str | None, *, role: Role) -> argparse.ArgumentParser:
+    """The command line every node shares: ``--run-id``, ``--log-level`` and the zenoh
+    options of its role; the node adds its own."""
+    p = argparse.ArgumentParser(
+        prog=prog, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--log-level", default="INFO")
+    add_arguments(p, role=role)
+    return p
+
+
+def setup_logging(level: str, name: str) -> None:
+    """Log lines on stderr, stamped and named (the launcher keeps one log file per node)."""
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format=f"%(asctime)s {name} %(levelname)s %(message)s"
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, role: Role) -> None:

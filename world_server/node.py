@@ -17,7 +17,6 @@ the counters are in the `WorldStatus` published every second.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import queue
@@ -482,12 +481,7 @@ class WorldNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m world_server",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--run-id", required=True)
+    p = znode.node_parser("python -m world_server", __doc__, role="router")
     p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
     p.add_argument("--arena", default=None, help="override [world] arena")
     p.add_argument("--mode", choices=("isolated", "shared"), default=None)
@@ -500,14 +494,8 @@ def main(argv: list[str] | None = None) -> int:
         help="send each robot its position (the novelty fitness needs it)",
     )
     p.add_argument("--snapshot-every", type=int, default=10, help="ticks between snapshots")
-    p.add_argument("--log-level", default="INFO")
-    znode.add_arguments(p, role="router")
     args = p.parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level,
-        stream=sys.stderr,
-        format="%(asctime)s world %(levelname)s %(message)s",
-    )
+    znode.setup_logging(args.log_level, "world")
     try:
         cfg = load_sections(
             args.config, {"world": WorldConfig, "robot": RobotConfig, "run": RunConfig}
