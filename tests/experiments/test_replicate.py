@@ -22,6 +22,13 @@ def replicate(out, *extra, check=True):
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=check)
 
 
+def report(directory, *, check=True, timeout=600):
+    cmd = [sys.executable, "-m", "experiments", "report", str(directory)]
+    return subprocess.run(
+        cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, check=check
+    )
+
+
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("rep") / "small"
@@ -111,46 +118,32 @@ def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
     assert [s["resumed"] for s in sessions] == ["False", "True"]
     assert all(s["git_commit"] and s["started_utc"] for s in sessions)
     assert "the last of 2, see sessions.csv" in (out / "wall_time.txt").read_text()
-    report = [sys.executable, "-m", "experiments", "report", str(out)]
-    subprocess.run(report, cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
+    report(out)
     index = (out / "report/index.md").read_text()
     assert "written in 2 sessions" in index and "(resumed)" in index
 
 
 def test_report_writes_table1_claims_model_and_figures(small_run):
-    proc = subprocess.run(
-        [sys.executable, "-m", "experiments", "report", str(small_run)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=True,
-    )
+    proc = report(small_run)
     assert "index.md" in proc.stdout
-    report = small_run / "report"
-    table = (report / "table1.md").read_text()
+    folder = small_run / "report"
+    table = (folder / "table1.md").read_text()
     for side in ("Cell side 8", "Cell side 16", "Cell side 20"):
         assert side in table
     # 2 selections x 4 fitnesses x (ours, paper, delta) rows per side, paper values included
     assert table.count("| best100 | curiosity | ours |") == 3
     assert "35.78 (9.04)" in table and "47.24 (3.75)" in table
-    claims = (report / "claims.md").read_text()
+    claims = (folder / "claims.md").read_text()
     assert claims.count("| yes |") + claims.count("| no |") >= 30
     assert "novelty > curiosity" in claims and "comparisons hold" in claims
-    model = (report / "model.md").read_text()
+    model = (folder / "model.md").read_text()
     assert model.count("| medium |") == 4 and model.count("| hard |") == 4
     for name in ("fig3-medium.png", "fig3-hard.png", "fitness-medium.png", "fitness-hard.png"):
-        data = (report / name).read_bytes()
+        data = (folder / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-        assert f"({name})" in (report / "index.md").read_text()
+        assert f"({name})" in (folder / "index.md").read_text()
 
 
 def test_report_of_a_directory_without_runs_is_a_clear_error(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, "-m", "experiments", "report", str(tmp_path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = report(tmp_path, check=False, timeout=120)
     assert proc.returncode == 2 and "not a replicate directory" in proc.stderr

@@ -29,9 +29,14 @@ def end_processes(out: Path, launcher: subprocess.Popen | None) -> None:
             launcher.wait(timeout=10)
     pids = out / "pids.json"
     if pids.exists():
-        for pid in json.loads(pids.read_text())["children"].values():
+        for pid in children(out).values():
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.kill(pid, signal.SIGKILL)
+
+
+def children(out: Path) -> dict[str, int]:
+    """The launcher's children, name -> pid, from the run directory's pids.json."""
+    return json.loads((out / "pids.json").read_text())["children"]
 
 
 def wait_for(predicate, timeout_s: float, what: str, interval: float = 0.05):

@@ -2,7 +2,6 @@
 
 import contextlib
 import csv
-import json
 import os
 import signal
 import subprocess
@@ -12,13 +11,9 @@ import pytest
 from rerun.chunk import RrdReader
 
 from swarm_protocol import codec
-from tests.integration.conftest import ROOT, rows, wait_for
+from tests.integration.conftest import ROOT, children, rows, wait_for
 
 pytestmark = pytest.mark.integration
-
-
-def _children(out):
-    return json.loads((out / "pids.json").read_text())["children"]
 
 
 def _exactly_once(out, robots, evaluations):
@@ -39,7 +34,7 @@ def test_world_killed_and_restarted_the_run_goes_on(launched):
     start, out = launched
     proc = start(3, "--evaluations", "6", "--steps", "300")
     wait_for(lambda: len(rows(out)) >= 3, 180, "a few evaluations")
-    os.kill(_children(out)["world"], signal.SIGKILL)
+    os.kill(children(out)["world"], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=400)
     assert proc.returncode == 0, stderr[-3000:]
     assert "world exited with -9; restart 1" in stderr
@@ -54,7 +49,7 @@ def test_observer_killed_and_restarted_continues_its_files(launched):
     start, out = launched
     proc = start(3, "--evaluations", "6", "--steps", "300")
     wait_for(lambda: len(rows(out)) >= 4, 180, "a few evaluations")
-    os.kill(_children(out)["observer"], signal.SIGKILL)
+    os.kill(children(out)["observer"], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=400)
     assert proc.returncode == 0, stderr[-3000:]
     assert "observer exited with -9; restart 1" in stderr
@@ -85,7 +80,7 @@ def test_an_observer_away_for_hundreds_of_evaluations_loses_no_row(launched):
     start, out = launched
     proc = start(2, "--evaluations", "400", "--steps", "20", "--mode", "isolated")
     wait_for(lambda: len(rows(out)) >= 2, 180, "the first evaluations")
-    observer = _children(out)["observer"]
+    observer = children(out)["observer"]
     os.kill(observer, signal.SIGSTOP)
     try:
         for robot in (0, 1):
@@ -109,13 +104,13 @@ def test_an_observer_that_never_comes_back_ends_the_run_incomplete_not_hung(laun
     start, out = launched
     proc = start(2, "--evaluations", "3", "--steps", "200", "--observer-wait", "3")
     wait_for(lambda: len(rows(out)) >= 1, 180, "the first evaluation")
-    children = _children(out)
-    os.kill(children["observer"], signal.SIGSTOP)
+    pids = children(out)
+    os.kill(pids["observer"], signal.SIGSTOP)
     _, stderr = proc.communicate(timeout=180)
     assert proc.returncode == 1, stderr[-3000:]
     assert "every agent finished, but the observer has reported only" in stderr
     assert "run INCOMPLETE" in stderr
-    for pid in children.values():  # the frozen observer included
+    for pid in pids.values():  # the frozen observer included
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
 
@@ -177,7 +172,7 @@ def test_a_full_disk_mid_run_stops_the_swarm_with_checkpoints_intact(tmp_path):
         for ckpt in (out / "checkpoints").glob("*.ckpt"):
             state = codec.unpackb(ckpt.read_bytes())  # whole: written atomically
             assert state["reports"]
-        for pid in json.loads((out / "pids.json").read_text())["children"].values():
+        for pid in children(out).values():
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)  # nothing left running
 

@@ -1,6 +1,5 @@
 """Repeated agent crashes: a random agent killed every few seconds for a minute (16 agents)."""
 
-import json
 import os
 import random
 import signal
@@ -8,7 +7,7 @@ import time
 
 import pytest
 
-from tests.integration.conftest import rows, wait_for
+from tests.integration.conftest import children, rows, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -32,10 +31,10 @@ def test_agents_killed_every_few_seconds_for_a_minute_all_histories_gapless(laun
     kills = 0
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end and proc.poll() is None:
-        children = json.loads((out / "pids.json").read_text())["children"]
-        name = rng.choice([n for n in children if n.startswith("agent-")])
+        pids = children(out)
+        name = rng.choice([n for n in pids if n.startswith("agent-")])
         try:
-            os.kill(children[name], signal.SIGKILL)
+            os.kill(pids[name], signal.SIGKILL)
             kills += 1
         except ProcessLookupError:
             pass  # already finished or being restarted

@@ -1,6 +1,7 @@
 """The networked swarm with real processes: a launch, its recording, equivalence with the
 in-process runner, an agent killed with -9, garbage on every key."""
 
+import csv
 import json
 import os
 import re
@@ -15,7 +16,14 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from tests.integration.conftest import ROOT, end_processes, rows, swarm_cmd, wait_for
+from tests.integration.conftest import (
+    ROOT,
+    children,
+    end_processes,
+    rows,
+    swarm_cmd,
+    wait_for,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -69,21 +77,20 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         end_processes(out, None)
 
 
-def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
-    budget = ["--evaluations", "5", "--steps", "200", "--seed", "3"]
+def _swarm_and_replicate(tmp_path, fitness, budget, *swarm_args):
+    """An isolated lockstep paper-protocol swarm and runs 0 and 1 of replicate, with the same
+    arena, fitness, budget and seed; returns (swarm rows by robot, replicate rows by run)."""
     swarm = tmp_path / "swarm"
     proc = subprocess.run(
         swarm_cmd(
             swarm,
-            2,
+            *swarm_args,
             "--mode",
             "isolated",
             "--protocol",
             "paper",
-            "--arena",
-            "hard",
             "--fitness",
-            "curiosity",
+            fitness,
             "--act-timeout",
             "60",
             *budget,
@@ -109,7 +116,7 @@ def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
             "--arenas",
             "hard",
             "--fitnesses",
-            "curiosity",
+            fitness,
             "--workers",
             "1",
             *budget,
@@ -119,17 +126,24 @@ def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
         capture_output=True,
         timeout=300,
     )
-    import csv
-
+    swarm_rows, rep_rows = {}, {}
     for k in (0, 1):
-        with open(rep / f"hard/curiosity/run-{k:02d}/evaluations.csv") as fh:
-            expected = [
-                (r["fitness"], r["sigma"], r["sms_count"], r["end_x"]) for r in csv.DictReader(fh)
-            ]
-        got = sorted(
+        with open(rep / f"hard/{fitness}/run-{k:02d}/evaluations.csv") as fh:
+            rep_rows[k] = list(csv.DictReader(fh))
+        swarm_rows[k] = sorted(
             (r for r in rows(swarm) if int(r["robot_id"]) == k), key=lambda r: int(r["evaluation"])
         )
-        assert [(r["fitness"], r["sigma"], r["sms_count"], r["end_x"]) for r in got] == expected
+    return swarm_rows, rep_rows
+
+
+def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
+    budget = ["--evaluations", "5", "--steps", "200", "--seed", "3"]
+    got, expected = _swarm_and_replicate(tmp_path, "curiosity", budget, 2, "--arena", "hard")
+    fields = ("fitness", "sigma", "sms_count", "end_x")
+    for k in (0, 1):
+        assert [tuple(r[f] for f in fields) for r in got[k]] == [
+            tuple(r[f] for f in fields) for r in expected[k]
+        ]
 
 
 def _status_ticks(endpoint, run_id, stop):
@@ -179,7 +193,7 @@ def test_an_agent_stopped_with_ctrl_c_exits_quietly_and_resumes(launched):
     start, out = launched
     proc = start(2, "--evaluations", "6", "--steps", "300")
     wait_for(lambda: (out / "checkpoints/robot-1.ckpt").exists(), 120, "robot 1's checkpoint")
-    os.kill(_children(out)["agent-1"], signal.SIGINT)
+    os.kill(children(out)["agent-1"], signal.SIGINT)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr[-3000:]
     assert "agent-1 exited with 1; restart 1" in stderr  # unfinished, so restarted
@@ -188,18 +202,11 @@ def test_an_agent_stopped_with_ctrl_c_exits_quietly_and_resumes(launched):
     assert got == [(r, e) for r in range(2) for e in range(6)]
 
 
-def _children(out):
-    return json.loads((out / "pids.json").read_text())["children"]
-
-
 def test_the_barrier_drops_a_dead_agent_within_a_second(launched):
     start, out = launched
     start(3, "--evaluations", "50", "--steps", "400")
     wait_for(
-        lambda: (
-            (out / "pids.json").exists()
-            and len(json.loads((out / "pids.json").read_text())["children"]) == 5
-        ),
+        lambda: (out / "pids.json").exists() and len(children(out)) == 5,
         60,
         "all processes",
     )
@@ -242,10 +249,7 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
         str(_share_every_config(out.parent)),
     )
     wait_for(
-        lambda: (
-            (out / "pids.json").exists()
-            and len(json.loads((out / "pids.json").read_text())["children"]) == 4
-        ),
+        lambda: (out / "pids.json").exists() and len(children(out)) == 4,
         60,
         "all processes",
     )
@@ -323,10 +327,7 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
     start, out = launched
     proc = start(2, "--evaluations", "6", "--steps", "800")
     wait_for(
-        lambda: (
-            (out / "pids.json").exists()
-            and len(json.loads((out / "pids.json").read_text())["children"]) == 4
-        ),
+        lambda: (out / "pids.json").exists() and len(children(out)) == 4,
         60,
         "all processes",
     )
@@ -403,63 +404,12 @@ def test_agents_hosting_several_robots(tmp_path):
 
 def test_one_agent_hosting_two_robots_equals_runs_0_and_1_of_replicate(tmp_path):
     budget = ["--evaluations", "3", "--steps", "200", "--seed", "11"]
-    swarm = tmp_path / "swarm"
-    proc = subprocess.run(
-        swarm_cmd(
-            swarm,
-            1,
-            "--robots-per-agent",
-            "2",
-            "--mode",
-            "isolated",
-            "--protocol",
-            "paper",
-            "--fitness",
-            "novelty",
-            "--act-timeout",
-            "60",
-            *budget,
-        ),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    end_processes(swarm, None)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    rep = tmp_path / "rep"
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "experiments",
-            "replicate",
-            "--out",
-            str(rep),
-            "--runs",
-            "2",
-            "--arenas",
-            "hard",
-            "--fitnesses",
-            "novelty",
-            "--workers",
-            "1",
-            *budget,
-        ],
-        cwd=ROOT,
-        check=True,
-        capture_output=True,
-        timeout=300,
-    )
-    import csv
-
+    got, expected = _swarm_and_replicate(tmp_path, "novelty", budget, 1, "--robots-per-agent", "2")
+    fields = ("fitness", "end_x", "end_y")
     for k in (0, 1):
-        with open(rep / f"hard/novelty/run-{k:02d}/evaluations.csv") as fh:
-            expected = [(r["fitness"], r["end_x"], r["end_y"]) for r in csv.DictReader(fh)]
-        got = sorted(
-            (r for r in rows(swarm) if int(r["robot_id"]) == k), key=lambda r: int(r["evaluation"])
-        )
-        assert [(r["fitness"], r["end_x"], r["end_y"]) for r in got] == expected
+        assert [tuple(r[f] for f in fields) for r in got[k]] == [
+            tuple(r[f] for f in fields) for r in expected[k]
+        ]
 
 
 def test_the_realtime_clock_ticks_at_its_rate_and_completes(tmp_path):
@@ -488,19 +438,16 @@ def test_a_killed_launcher_leaves_no_process_behind(launched):
     start, out = launched
     proc = start(2, "--evaluations", "50", "--steps", "500")
     wait_for(
-        lambda: (
-            (out / "pids.json").exists()
-            and len(json.loads((out / "pids.json").read_text())["children"]) == 4
-        ),
+        lambda: (out / "pids.json").exists() and len(children(out)) == 4,
         60,
         "all processes",
     )
-    children = json.loads((out / "pids.json").read_text())["children"]
+    pids = children(out)
     proc.kill()  # SIGKILL: the launcher cannot clean up
     proc.wait(timeout=10)
 
     def all_gone():
-        for pid in children.values():
+        for pid in pids.values():
             try:
                 os.kill(pid, 0)
                 status = Path(f"/proc/{pid}/status").read_text().lower()
