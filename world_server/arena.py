@@ -57,11 +57,6 @@ class Arena:
         """The metric grid of square cells of side `side_units` over the arena's bounds."""
         return CellGrid.over(self, side_units)
 
-    @property
-    def extent_units(self) -> float:
-        x0, y0, x1, y1 = self.bounds
-        return max(x1 - x0, y1 - y0)
-
 
 @dataclass(frozen=True)
 class CellGrid:
