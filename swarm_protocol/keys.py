@@ -140,10 +140,11 @@ class Keys:
             len(parts) != 5
             or parts[:3] != ["swarm", self.run_id, "robot"]
             or parts[4] != suffix
-            or not parts[3].isdigit()
+            or not (parts[3].isascii() and parts[3].isdigit())  # not "²": int() refuses it
+            or int(parts[3]) >= MAX_ROBOT_ID
         ):
             raise MessageError("foreign-key", f"unexpected key {key!r}")
-        return check_robot_id(int(parts[3]))
+        return int(parts[3])
 
     def parse_agent_alive(self, key: str) -> tuple[str, tuple[int, ...]]:
         parts = str(key).split("/")

@@ -7,14 +7,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from swarm_protocol import codec
 from swarm_protocol import messages as m
 from swarm_protocol.config import build
 from swarm_protocol.errors import ArenaError, ConfigError, MessageError
-from swarm_protocol.keys import Keys
+from swarm_protocol.keys import MAX_ROBOT_ID, Keys
 from world_server.arena import parse_arena
 
 KINDS = ("sense", "act", "eval", "trace", "sms", "snapshot", "status")
@@ -185,14 +185,35 @@ def test_huge_payloads_and_declared_sizes_cannot_exhaust_memory():
 @FUZZ
 @given(key=st.text(max_size=80))
 def test_foreign_keys_are_refused(key):
+    assume(not key.startswith("swarm/run1/"))
     keys = Keys("run1")
     for parse in (
         lambda k: keys.agent_of(k, "act"),
         lambda k: keys.robot_of(k, "eval"),
         keys.parse_agent_alive,
     ):
-        with contextlib.suppress(MessageError, ValueError):
+        with pytest.raises(MessageError):
             parse(key)
+
+
+@FUZZ
+@given(segment=st.text(max_size=30))
+def test_any_robot_segment_gives_a_robot_id_or_a_message_error(segment):
+    """The nodes catch MessageError only: nothing else may escape for a key on their
+    wildcard subscriptions (``²`` passes str.isdigit and fails int())."""
+    keys = Keys("run1")
+    for suffix in ("eval", "trace", "sms"):
+        try:
+            rid = keys.robot_of(f"swarm/run1/robot/{segment}/{suffix}", suffix)
+        except MessageError:
+            continue
+        assert 0 <= rid < MAX_ROBOT_ID and str(rid) == segment.lstrip("0").rjust(1, "0")
+
+
+@pytest.mark.parametrize("segment", ["²", "99999999999999999999", "1000000", "-1", " 1"])
+def test_robot_segments_out_of_range_or_not_ascii_are_foreign(segment):
+    with pytest.raises(MessageError):
+        Keys("run1").robot_of(f"swarm/run1/robot/{segment}/eval", "eval")
 
 
 @FUZZ
