@@ -49,6 +49,15 @@ def wait_for(predicate, timeout_s: float, what: str, interval: float = 0.05):
     pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
 
 
+def wait_started(out: Path, processes: int, timeout_s: float = 60) -> None:
+    """Wait until the launcher has recorded `processes` children (world, observer, agents)."""
+    wait_for(
+        lambda: (out / "pids.json").exists() and len(children(out)) == processes,
+        timeout_s,
+        "all processes",
+    )
+
+
 def rows(out: Path) -> list[dict]:
     import csv
 

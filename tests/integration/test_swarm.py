@@ -23,6 +23,7 @@ from tests.integration.conftest import (
     rows,
     swarm_cmd,
     wait_for,
+    wait_started,
 )
 
 pytestmark = pytest.mark.integration
@@ -205,11 +206,7 @@ def test_an_agent_stopped_with_ctrl_c_exits_quietly_and_resumes(launched):
 def test_the_barrier_drops_a_dead_agent_within_a_second(launched):
     start, out = launched
     start(3, "--evaluations", "50", "--steps", "400")
-    wait_for(
-        lambda: (out / "pids.json").exists() and len(children(out)) == 5,
-        60,
-        "all processes",
-    )
+    wait_started(out, 5)
     wait_for(lambda: len(rows(out)) >= 1 or (out / "checkpoints").exists(), 120, "progress")
     info = json.loads((out / "pids.json").read_text())
     stop = threading.Event()
@@ -248,11 +245,7 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
         "--config",
         str(_share_every_config(out.parent)),
     )
-    wait_for(
-        lambda: (out / "pids.json").exists() and len(children(out)) == 4,
-        60,
-        "all processes",
-    )
+    wait_started(out, 4)
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
     session = open_session(SessionOptions("client", connect=(info["endpoint"],)))
@@ -326,11 +319,7 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
 
     start, out = launched
     proc = start(2, "--evaluations", "6", "--steps", "800")
-    wait_for(
-        lambda: (out / "pids.json").exists() and len(children(out)) == 4,
-        60,
-        "all processes",
-    )
+    wait_started(out, 4)
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
     session = open_session(SessionOptions("client", connect=(info["endpoint"],)))
@@ -437,11 +426,7 @@ def test_the_realtime_clock_ticks_at_its_rate_and_completes(tmp_path):
 def test_a_killed_launcher_leaves_no_process_behind(launched):
     start, out = launched
     proc = start(2, "--evaluations", "50", "--steps", "500")
-    wait_for(
-        lambda: (out / "pids.json").exists() and len(children(out)) == 4,
-        60,
-        "all processes",
-    )
+    wait_started(out, 4)
     pids = children(out)
     proc.kill()  # SIGKILL: the launcher cannot clean up
     proc.wait(timeout=10)
