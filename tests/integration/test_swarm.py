@@ -318,7 +318,10 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
     from swarm_protocol.node import SessionOptions, open_session
 
     start, out = launched
-    proc = start(2, "--evaluations", "6", "--steps", "800")
+    # long enough (6 x 1500 ticks, about 20 s) that the 10 s flood ends well before the run
+    # does: the world's drops reach summary.json through its once-a-second status, so acts
+    # flooded in the run's last second would go uncounted
+    proc = start(2, "--evaluations", "6", "--steps", "1500")
     wait_started(out, 4)
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
@@ -358,6 +361,7 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
                     sent[key] += 1
             time.sleep(0.001)
         elapsed = time.monotonic() - t0
+        assert proc.poll() is None, "the run ended before the flood did"
     finally:
         for pub in pubs.values():
             pub.undeclare()
