@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import queue
 import shutil
@@ -516,7 +517,7 @@ class RunProgress:
         self.total = total
         self.done = 0
         self.every_s = every_s
-        self._last = 0.0
+        self._last = -math.inf  # the first status prints at once, however young the clock
         self._line = ""
         self._bar = (
             tqdm(total=total, desc="evaluations written", unit="eval", dynamic_ncols=True)

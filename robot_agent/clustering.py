@@ -6,8 +6,11 @@ else ``n_i += 1``. Centroids never move. Distances are Euclidean; ties go to the
 centroid; a point exactly at epsilon joins the cluster (a new one is made only past epsilon).
 
 `EpsilonMeans` runs this online, tick by tick, for K robots at once (what each robot does on
-board). `epsilon_means` is the end-of-evaluation form over a whole stream, vectorised over
-time; it gives exactly the same centroids and counts.
+board); its nearest-centroid search is one compiled loop (numba) over robots and centroids.
+`epsilon_means` is the end-of-evaluation form over a whole stream, vectorised over time with
+numpy; it gives exactly the same centroids and counts. Both compute a distance the same way:
+the squares of the d differences summed in index order, then the square root (`norms`), so
+their float64 results agree bit for bit on any machine.
 
 Cap: a robot holds at most ``max_clusters`` centroids. Once full, a vector farther than
 epsilon from every centroid is counted in its nearest cluster, and the robot's ``overflow``
@@ -20,6 +23,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 Algorithm = Literal["epsilon", "kmeans"]
 
@@ -40,25 +44,58 @@ class ClusteringConfig:
             raise ValueError(f"k must be >= 1, got {self.k}")
 
 
-def dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of two (n, d) arrays.
-
-    ``einsum("ij,ij->i")`` sums each row in an order that depends only on d (checked, for the
-    machine at hand, by tests/test_numpy_determinism.py), so a robot's numbers do not depend
-    on how many robots share the batch. Controllers and clusterers both rest on it.
-    """
-    return np.einsum("ij,ij->i", a, b)
-
-
 def norms(diff: np.ndarray) -> np.ndarray:
-    """Euclidean norms of the rows (..., d) of `diff`: the one distance formula of this module."""
-    flat = np.ascontiguousarray(diff).reshape(-1, diff.shape[-1])
-    return np.sqrt(dot_rows(flat, flat)).reshape(diff.shape[:-1])
+    """Euclidean norms of the rows (..., d) of `diff`: the one distance formula of this module.
+
+    ``sqrt(((0 + x_0^2) + x_1^2) + ... + x_{d-1}^2)``, summed in index order, as the compiled
+    `_nearest_within` sums it (no fused multiply-add, no reordering: numba's default
+    ``fastmath=False``), so online and vectorised epsilon-means agree to the last bit.
+    """
+    diff = np.asarray(diff, dtype=float)
+    acc = diff[..., 0] * diff[..., 0]
+    for j in range(1, diff.shape[-1]):
+        acc = acc + diff[..., j] * diff[..., j]
+    return np.sqrt(acc)
 
 
 def distances(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     """Euclidean distances from points (..., d) to centroids (..., m, d): shape (..., m)."""
     return norms(centroids - points[..., None, :])
+
+
+@njit(cache=True)
+def _nearest_within(x, last, centroids, counts, bound, n, reach, epsilon, nearest):
+    """One tick of every robot's search; see `EpsilonMeans`. Writes ``nearest[r]`` (-1: none).
+
+    For robot r, each centroid's float32 lower bound is lowered by how far r's vector moved;
+    where it stays within ``reach[r]`` the exact float64 distance replaces it. The nearest
+    centroid within ``epsilon[r]`` (the older on ties) gets one more count.
+    """
+    k, d = x.shape
+    for r in range(k):
+        acc = 0.0
+        for j in range(d):
+            step = x[r, j] - last[r, j]
+            acc += step * step
+        moved = np.float32(np.sqrt(acc))
+        best = -1
+        best_dist = np.inf
+        for c in range(n[r]):
+            low = bound[r, c] - moved
+            if low <= reach[r]:
+                acc = 0.0
+                for j in range(d):
+                    step = centroids[r, c, j] - x[r, j]
+                    acc += step * step
+                dist = np.sqrt(acc)
+                low = np.float32(dist)
+                if dist <= epsilon[r] and dist < best_dist:
+                    best = c
+                    best_dist = dist
+            bound[r, c] = low
+        nearest[r] = best
+        if best >= 0:
+            counts[r, best] += 1
 
 
 class EpsilonMeans:
@@ -92,6 +129,7 @@ class EpsilonMeans:
         self._last = np.zeros((n_robots, dim))
         self._reach = (self.epsilon + self._MARGIN).astype(np.float32)
         self._rows = np.arange(n_robots)
+        self._nearest = np.empty(n_robots, dtype=np.int64)
 
     @property
     def n_robots(self) -> int:
@@ -121,37 +159,16 @@ class EpsilonMeans:
 
     def observe(self, x: np.ndarray) -> None:
         """Assign one sensori-motor vector per robot, x (K, d)."""
-        moved = x - self._last
+        x = np.ascontiguousarray(x, dtype=float)
+        nearest = self._nearest
+        _nearest_within(
+            x, self._last, self.centroids, self.counts, self._bound, self.n, self._reach,
+            self.epsilon, nearest,
+        )  # fmt: skip
         self._last = x
-        if self.n.max() == 0:
-            self._create(self._rows, x)
+        if nearest.min() >= 0:
             return
-        m = int(self.n.max())
-        bound = self._bound[:, :m]  # inf in empty slots
-        bound -= norms(moved).astype(np.float32)[:, None]
-        flat = np.flatnonzero(bound <= self._reach[:, None])
-        nearest = np.full(self.n_robots, -1)
-        if len(flat):
-            rows = flat // m
-            cols = flat - rows * m
-            cap = self._bound.shape[1]
-            dist = norms(self.centroids.reshape(-1, self.dim)[rows * cap + cols] - x[rows])
-            bound[rows, cols] = dist
-            inside = dist <= self.epsilon[rows]
-            if inside.any():
-                r, c, d = rows[inside], cols[inside], dist[inside]
-                # nearest per robot, the older centroid on ties: sort by (robot, d, index)
-                order = np.lexsort((c, d, r))
-                r, c = r[order], c[order]
-                first = np.ones(len(r), dtype=bool)
-                first[1:] = r[1:] != r[:-1]
-                nearest[r[first]] = c[first]
-        join = nearest >= 0
-        if join.all():
-            self.counts[self._rows, nearest] += 1
-            return
-        self.counts[self._rows[join], nearest[join]] += 1
-        lonely = np.flatnonzero(~join)
+        lonely = np.flatnonzero(nearest < 0)
         full = self.n[lonely] >= self.max_clusters
         if full.any():  # counted in the nearest of all centroids, however far
             for row in lonely[full]:

@@ -13,10 +13,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_agent.clustering import dot_rows
-
 N_INPUTS = 8
 N_OUTPUTS = 2
+
+
+def dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (n, d) arrays.
+
+    ``einsum("ij,ij->i")`` sums each row in an order that depends only on d (checked, for the
+    machine at hand, by tests/test_numpy_determinism.py), so a robot's numbers do not depend
+    on how many robots share the batch. The controllers rest on it.
+    """
+    return np.einsum("ij,ij->i", a, b)
 
 
 @dataclass(frozen=True)

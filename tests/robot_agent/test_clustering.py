@@ -103,6 +103,23 @@ def test_online_and_vectorised_epsilon_means_agree_exactly(case):
     assert all(np.array_equal(a, b) for a, b in zip(alone.table(0), em.table(1), strict=True))
 
 
+def test_the_compiled_search_measures_distances_bit_for_bit_as_norms():
+    """Epsilon set to a pair's exact `norms` distance: the point joins; one ulp less: it does not.
+
+    Any other rounding of the online search (another summation order, a fused multiply-add)
+    would flip some of these 500 random 10-d pairs.
+    """
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        a, b = rng.random(10), rng.random(10)
+        dist = float(norms(b - a))
+        for eps, joins in ((dist, True), (np.nextafter(dist, 0.0), False)):
+            em = EpsilonMeans(eps, 10, n_robots=1)
+            em.observe(a[None])
+            em.observe(b[None])
+            assert (em.n[0] == 1) == joins, (a, b, eps)
+
+
 def test_per_robot_epsilon_in_one_batch():
     stream = np.linspace(0, 1, 101)[:, None]
     em = EpsilonMeans(np.array([0.05, 0.5]), 1, n_robots=2)
