@@ -130,6 +130,15 @@ class EpsilonMeans:
         self._reach = (self.epsilon + self._MARGIN).astype(np.float32)
         self._rows = np.arange(n_robots)
         self._nearest = np.empty(n_robots, dtype=np.int64)
+        self._search(self._last[:0])  # compiled (or loaded from numba's cache) now, not mid-run
+
+    def _search(self, x: np.ndarray) -> None:
+        """The compiled search over the first ``len(x)`` robots (all of them, but at warm-up)."""
+        k = len(x)
+        _nearest_within(
+            x, self._last[:k], self.centroids[:k], self.counts[:k], self._bound[:k], self.n[:k],
+            self._reach[:k], self.epsilon[:k], self._nearest[:k],
+        )  # fmt: skip
 
     @property
     def n_robots(self) -> int:
@@ -160,12 +169,11 @@ class EpsilonMeans:
     def observe(self, x: np.ndarray) -> None:
         """Assign one sensori-motor vector per robot, x (K, d)."""
         x = np.ascontiguousarray(x, dtype=float)
-        nearest = self._nearest
-        _nearest_within(
-            x, self._last, self.centroids, self.counts, self._bound, self.n, self._reach,
-            self.epsilon, nearest,
-        )  # fmt: skip
+        if not x.flags.writeable:  # a read-only array is another signature: another compile
+            x = x.copy()
+        self._search(x)
         self._last = x
+        nearest = self._nearest
         if nearest.min() >= 0:
             return
         lonely = np.flatnonzero(nearest < 0)
