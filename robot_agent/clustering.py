@@ -19,11 +19,12 @@ counter goes up, so a saturated table is visible in the reports.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numba import njit
 
 Algorithm = Literal["epsilon", "kmeans"]
 
@@ -63,7 +64,6 @@ def distances(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     return norms(centroids - points[..., None, :])
 
 
-@njit(cache=True)
 def _nearest_within(x, last, centroids, counts, bound, n, reach, epsilon, nearest):
     """One tick of every robot's search; see `EpsilonMeans`. Writes ``nearest[r]`` (-1: none).
 
@@ -96,6 +96,18 @@ def _nearest_within(x, last, centroids, counts, bound, n, reach, epsilon, neares
         nearest[r] = best
         if best >= 0:
             counts[r, best] += 1
+
+
+@functools.cache
+def _compiled_search() -> Callable[..., None]:
+    """`_nearest_within` compiled by numba, or loaded from numba's on-disk cache.
+
+    numba is imported here, not with the module: it costs each process about 50 MB and half a
+    second, which only robots that cluster (curiosity, discovery) need to pay.
+    """
+    from numba import njit
+
+    return njit(cache=True)(_nearest_within)
 
 
 class EpsilonMeans:
@@ -135,7 +147,7 @@ class EpsilonMeans:
     def _search(self, x: np.ndarray) -> None:
         """The compiled search over the first ``len(x)`` robots (all of them, but at warm-up)."""
         k = len(x)
-        _nearest_within(
+        _compiled_search()(
             x, self._last[:k], self.centroids[:k], self.counts[:k], self._bound[:k], self.n[:k],
             self._reach[:k], self.epsilon[:k], self._nearest[:k],
         )  # fmt: skip

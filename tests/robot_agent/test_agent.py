@@ -163,3 +163,29 @@ def test_unknown_fitness_and_mismatched_sense_are_errors():
     agent = AgentBatch([0], ["curiosity"], [robot_seed(0, 0)])
     with pytest.raises(ValueError, match="hosts"):
         agent.act(Sense(0, (5,), np.ones((1, 8)), np.zeros(1), np.zeros(1)))
+
+
+@pytest.mark.parametrize(
+    ("fitnesses", "loads_numba"),
+    [(["novelty", "displacement"], False), (["curiosity"], True), (["discovery"], True)],
+)
+def test_only_robots_that_cluster_load_the_compiled_search(fitnesses, loads_numba):
+    """numba costs a process ~50 MB and half a second: novelty and displacement never load it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from robot_agent.agent import AgentBatch, robot_seed\n"
+        "from swarm_protocol.messages import Sense\n"
+        f"f = {fitnesses!r}\n"
+        "b = AgentBatch(list(range(len(f))), f, [robot_seed(0, r) for r in range(len(f))])\n"
+        "z = np.zeros(len(f))\n"
+        "for t in range(3):\n"
+        "    b.act(Sense(t, b.robot_ids, np.ones((len(f), 8)), z, z, np.zeros((len(f), 2))))\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip() == str(loads_numba)
