@@ -142,12 +142,13 @@ class EpsilonMeans:
         self._reach = (self.epsilon + self._MARGIN).astype(np.float32)
         self._rows = np.arange(n_robots)
         self._nearest = np.empty(n_robots, dtype=np.int64)
+        self._kernel = _compiled_search()
         self._search(self._last[:0])  # compiled (or loaded from numba's cache) now, not mid-run
 
     def _search(self, x: np.ndarray) -> None:
         """The compiled search over the first ``len(x)`` robots (all of them, but at warm-up)."""
         k = len(x)
-        _compiled_search()(
+        self._kernel(
             x, self._last[:k], self.centroids[:k], self.counts[:k], self._bound[:k], self.n[:k],
             self._reach[:k], self.epsilon[:k], self._nearest[:k],
         )  # fmt: skip
