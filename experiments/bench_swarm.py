@@ -100,9 +100,10 @@ _CONFIG = (
 
 
 def _start(
-    tmpd: Path, endpoint: str, agents: int, per_agent: int, *, null: bool
+    tmpd: Path, endpoint: str, agents: int, per_agent: int, *, null: bool, observer: bool = False
 ) -> list[subprocess.Popen]:
-    """A world and `agents` agent processes of `per_agent` robots (null ones: no compute)."""
+    """A world, an `observer` if asked (second in the list), and `agents` agent processes of
+    `per_agent` robots (null ones: no compute)."""
     cfg = tmpd / "config.toml"
     cfg.write_text(_CONFIG)
     if null:
@@ -125,6 +126,11 @@ def _start(
     procs = [_spawn(world_args, tmpd / "world.log")]
     try:
         _wait_file(tmpd / "world.log", b"READY", 60)
+        if observer:
+            observer_args = ["-m", "observer", "--run-id", RUN_ID, "--out", str(tmpd / "out")]
+            observer_args += ["--config", str(cfg), "--robots", str(agents * per_agent)]
+            procs.append(_spawn([*observer_args, "--connect", endpoint], tmpd / "observer.log"))
+            _wait_file(tmpd / "observer.log", b"READY", 60)
         for i in range(agents):
             first = str(i * per_agent)
             if null:
@@ -223,13 +229,18 @@ def _rss_mb(pid: int) -> float:
 
 def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
     """128 agent processes in lockstep for 10 minutes: ticks/s over time, memory of every
-    process at start and end, dropped messages, tick latency p50/p99."""
+    process at start and end, dropped messages, tick latency p50/p99.
+
+    The observer runs too, as in a real run: without it the world and the agents would keep
+    every trace and report for it (bounded, by design), and their memory would grow with that
+    store instead of showing a leak.
+    """
     if quick:
         agents, minutes = 8, 0.5
     endpoint = _free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
-        procs = _start(tmpd, endpoint, agents, 1, null=False)
+        procs = _start(tmpd, endpoint, agents, 1, null=False, observer=True)
         try:
             q: queue.SimpleQueue = queue.SimpleQueue()
             session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
@@ -278,7 +289,8 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                 "ticks_per_s": round((last.tick - tick0) / elapsed, 1),
                 "robot_steps_per_s": round((last.tick - tick0) / elapsed * agents),
                 "rss_world_mb": f"{rss0[0]:.0f}->{rss1[0]:.0f}",
-                "rss_agent_mb_mean": f"{np.mean(rss0[1:]):.0f}->{np.mean(rss1[1:]):.0f}",
+                "rss_observer_mb": f"{rss0[1]:.0f}->{rss1[1]:.0f}",
+                "rss_agent_mb_mean": f"{np.mean(rss0[2:]):.0f}->{np.mean(rss1[2:]):.0f}",
                 "rss_growth_max_pct": round(max(growth), 2),
                 "drops": sum(last.drops.values()),
                 "tick_ms_p50": round(float(np.median(p50s)), 2),
