@@ -20,11 +20,14 @@ counter goes up, so a saturated table is visible in the reports.
 from __future__ import annotations
 
 import functools
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 Algorithm = Literal["epsilon", "kmeans"]
 
@@ -103,11 +106,17 @@ def _compiled_search() -> Callable[..., None]:
     """`_nearest_within` compiled by numba, or loaded from numba's on-disk cache.
 
     numba is imported here, not with the module: it costs each process about 50 MB and half a
-    second, which only robots that cluster (curiosity, discovery) need to pay.
+    second, which only robots that cluster (curiosity, discovery) need to pay. Where numba
+    finds no writable cache directory (a read-only install, no home), every process compiles
+    it anew (about 1 s) instead of failing.
     """
-    from numba import njit
+    import numba
 
-    return njit(cache=True)(_nearest_within)
+    try:
+        return numba.njit(cache=True)(_nearest_within)
+    except RuntimeError as err:  # numba: "cannot cache function ...: no locator available"
+        log.warning("compiling the clustering search without a disk cache: %s", err)
+        return numba.njit(_nearest_within)
 
 
 class EpsilonMeans:

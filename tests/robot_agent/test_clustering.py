@@ -151,3 +151,26 @@ def test_kmeans_same_rng_same_clusters():
 def test_bad_epsilon_is_rejected():
     with pytest.raises(ValueError):
         EpsilonMeans(0.0, 3, n_robots=1)
+
+
+def test_without_a_writable_numba_cache_the_search_is_compiled_anyway(monkeypatch, caplog):
+    """A read-only install: numba refuses ``cache=True``; the clusterer still works."""
+    import numba
+
+    import robot_agent.clustering as clustering
+
+    real = numba.njit
+
+    def njit(*args, **kwargs):
+        if kwargs.get("cache"):
+            raise RuntimeError("cannot cache function '_nearest_within': no locator available")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(numba, "njit", njit)
+    clustering._compiled_search.cache_clear()
+    try:
+        _, n, _ = _online(np.array([[0.0], [0.1], [1.0]]), 0.5)
+        assert n.tolist() == [2, 1]
+        assert "without a disk cache" in caplog.text
+    finally:
+        clustering._compiled_search.cache_clear()  # the next clusterer uses the cached kernel
