@@ -119,12 +119,14 @@ class Child:
     finished: bool = False
     history: list[int] = field(default_factory=list)
     on_start: object = None
+    restart_cmd: list[str] | None = None  # the command of a restart, if not `cmd`
 
     def start(self) -> None:
         self.log.parent.mkdir(parents=True, exist_ok=True)
         fh = open(self.log, "ab")  # noqa: SIM115 - the child owns it; closed when it exits
+        cmd = self.cmd if self.restarts == 0 or self.restart_cmd is None else self.restart_cmd
         self.proc = subprocess.Popen(
-            self.cmd,
+            cmd,
             stdout=fh,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -264,27 +266,27 @@ def run(args: argparse.Namespace) -> int:
     k, n = swarm["robots_per_agent"], swarm["agents"]
     logs = out / "logs"
     uses_position = FITNESSES[swarm["fitness"]][0].uses_position
-    world = Child(
-        "world",
-        [
-            py,
-            "-m",
-            "world_server",
-            "--run-id",
-            run_id,
-            "--config",
-            config,
-            "--clock",
-            swarm["clock"],
-            "--rate",
-            str(args.rate),
-            "--act-timeout",
-            str(args.act_timeout),
-            *zenoh_args("world", "router"),
-            *(["--send-position"] if uses_position else []),
-        ],
-        logs / "world.log",
-    )
+    world_cmd = [
+        py,
+        "-m",
+        "world_server",
+        "--run-id",
+        run_id,
+        "--config",
+        config,
+        "--clock",
+        swarm["clock"],
+        "--rate",
+        str(args.rate),
+        "--act-timeout",
+        str(args.act_timeout),
+        *zenoh_args("world", "router"),
+        *(["--send-position"] if uses_position else []),
+    ]
+    # the robots begin together, however long each agent takes to load; a restarted world
+    # goes on with whoever is there
+    first = ["--start-robots", str(n * k), "--start-timeout", str(args.startup_timeout)]
+    world = Child("world", world_cmd + first, logs / "world.log", restart_cmd=world_cmd)
     observer = Child(
         "observer",
         [

@@ -1,5 +1,9 @@
 """The world server: one World on the network, its lockstep or realtime clock, membership.
 
+Before the first tick the world waits for ``--start-robots`` robots (at most
+``--start-timeout`` seconds), so agents started together begin together however long each
+takes to load; the launcher asks for all of them, and a restarted world waits for nobody.
+
 Loop of the ``lockstep`` clock (DESIGN.md section 5), per tick t:
 
 1. membership changes are applied: an agent's liveliness token adds its robots (at their
@@ -99,8 +103,11 @@ class WorldNode:
         send_position: bool = False,
         snapshot_every: int = 10,
         goal_radius_units: float = 20.0,
+        start_robots: int = 0,
+        start_timeout_s: float = 60.0,
     ) -> None:
         self.session, self.keys, self.world, self.run = session, keys, world, run
+        self.start_robots, self.start_timeout_s = start_robots, start_timeout_s
         self.clock, self.rate_hz, self.act_timeout_s = clock, rate_hz, act_timeout_s
         self.send_position = send_position
         self.snapshot_every = snapshot_every
@@ -301,6 +308,7 @@ class WorldNode:
 
     # -- the clock -----------------------------------------------------------------------------
     def serve(self) -> None:
+        self._wait_for_start()
         self._wait_for_members()
         period = 1.0 / self.rate_hz
         next_tick = time.monotonic()
@@ -323,6 +331,28 @@ class WorldNode:
             self._step()
             self._tick_s.append(time.perf_counter() - started)
             self._publish_status()
+
+    def _wait_for_start(self) -> None:
+        """Before the first tick, wait for ``start_robots`` robots (at most ``start_timeout_s``),
+        so agents that start together also begin together, however long each takes to load."""
+        if self.start_robots <= 0:
+            return
+        deadline = time.monotonic() + self.start_timeout_s
+        while len(self.robot_index) < self.start_robots and not self.stopping:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                log.warning(
+                    "%d of %d robots joined within %.0f s: starting without the others",
+                    len(self.robot_index),
+                    self.start_robots,
+                    self.start_timeout_s,
+                )
+                return
+            try:
+                self._handle(self.events.get(timeout=min(remaining, 0.2)))
+            except queue.Empty:
+                self._publish_status()
+        log.info("%d robots joined: the clock starts", len(self.robot_index))
 
     def _wait_for_members(self) -> None:
         while not self.members and not self.stopping:
@@ -494,6 +524,15 @@ def main(argv: list[str] | None = None) -> int:
         help="send each robot its position (the novelty fitness needs it)",
     )
     p.add_argument("--snapshot-every", type=int, default=10, help="ticks between snapshots")
+    p.add_argument(
+        "--start-robots",
+        type=int,
+        default=0,
+        help="before the first tick, wait until this many robots joined (0: start at once)",
+    )
+    p.add_argument(
+        "--start-timeout", type=float, default=60.0, help="longest wait for --start-robots, s"
+    )
     args = p.parse_args(argv)
     znode.setup_logging(args.log_level, "world")
     try:
@@ -531,6 +570,8 @@ def main(argv: list[str] | None = None) -> int:
             send_position=args.send_position,
             snapshot_every=args.snapshot_every,
             goal_radius_units=goal_radius,
+            start_robots=args.start_robots,
+            start_timeout_s=args.start_timeout,
         )
 
         def stop(signum: int, frame: object) -> None:

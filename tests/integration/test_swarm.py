@@ -44,6 +44,9 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert "rerun" in proc.stderr and "complete" in proc.stderr
         assert re.search(r"tick \d+: \d+ robots, .*, 6/6 evaluations written", proc.stderr)
         world_log = (out / "logs/world.log").read_text()
+        # the clock starts once all three robots are in, however long each agent took to load
+        assert "3 robots joined: the clock starts" in world_log
+        assert "starting without the others" not in world_log
         # a finished agent leaves the barrier at once: nobody waits for it to time out
         assert world_log.count("finished: out of the barrier") == 3
         assert "missed tick" not in world_log
@@ -68,7 +71,7 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
                 col = next(c for c in batch.schema.names if c.endswith("positions"))
                 robots_per_row |= {len(v) for v in batch.column(col).to_pylist()}
         assert {"/arena/walls", "/arena/goal"} <= static
-        # early rows hold the robots that had joined so far, the later ones all three
+        # all three from the first tick; fewer only as finished agents leave at the end
         assert counts["/arena/robots"] > 10 and max(robots_per_row) == 3
         for r in range(3):
             assert counts[f"/robots/{r}/fitness"] == 2
@@ -165,6 +168,76 @@ def _status_ticks(endpoint, run_id, stop):
     sub.undeclare()
     session.close()
     return seen
+
+
+def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp_path):
+    """--start-robots 2 with one agent: after --start-timeout the clock runs with that one."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    cfg = tmp_path / "config.toml"
+    cfg.write_text("[run]\nevaluations = 1000\nsteps = 50\n")
+    common = ["--run-id", "wait", "--config", str(cfg)]
+    world_cmd = [sys.executable, "-m", "world_server", *common, "--listen", endpoint]
+    world_cmd += ["--start-robots", "2", "--start-timeout", "2", "--snapshot-every", "0"]
+    agent_cmd = [sys.executable, "-m", "robot_agent", *common, "--robot-id", "0"]
+    agent_cmd += ["--fitness", "displacement", "--connect", endpoint]
+    world_log, agent_log = tmp_path / "world.log", tmp_path / "agent.log"
+    procs = []
+    try:
+        with open(world_log, "wb") as fh:
+            procs.append(
+                subprocess.Popen(
+                    world_cmd,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    cwd=ROOT,
+                )
+            )
+        wait_for(lambda: b"READY" in world_log.read_bytes(), 60, "the world")
+        with open(agent_log, "wb") as fh:
+            procs.append(
+                subprocess.Popen(
+                    agent_cmd,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    cwd=ROOT,
+                )
+            )
+        wait_for(
+            lambda: (
+                b"1 of 2 robots joined within 2 s: starting without the others"
+                in world_log.read_bytes()
+            ),
+            60,
+            "the start timeout",
+        )
+        log = world_log.read_bytes()
+        assert log.index(b"agent agent-0 joined") < log.index(b"starting without the others")
+        # and the clock runs with the lone robot: the world's status shows ticks going up
+        stop = threading.Event()
+        result = {}
+        watcher = threading.Thread(
+            target=lambda: result.update(ticks=_status_ticks(endpoint, "wait", stop))
+        )
+        watcher.start()
+        time.sleep(3.5)
+        stop.set()
+        watcher.join(timeout=30)
+        ticks = [tick for _, tick in result["ticks"]]
+        assert len(ticks) >= 2 and ticks[-1] > ticks[0] + 20
+    finally:
+        for p in procs[::-1]:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs[::-1]:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=10)
 
 
 def test_an_agent_killed_with_minus_9_is_restarted_and_nothing_is_lost(launched):
