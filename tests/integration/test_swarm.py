@@ -496,8 +496,11 @@ def test_the_realtime_clock_ticks_at_its_rate_and_completes(tmp_path):
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
     assert got == [(r, e) for r in range(2) for e in range(3)]
     assert elapsed >= 600 / 100  # 3 x 200 ticks at 100 ticks/s cannot take less than 6 s
-    ticks = [int(r["tick"]) for r in rows(out)]
-    assert max(ticks) >= 600  # the world's clock, not the robots', ran the show
+    # the world's clock, not the robots', ran the show: an evaluation ends at the world's tick
+    # of its last step, never earlier than its step count allows (ticks count from 0), later
+    # if the robot missed ticks
+    for r in rows(out):
+        assert int(r["tick"]) >= (int(r["evaluation"]) + 1) * 200 - 1
 
 
 def test_a_killed_launcher_leaves_no_process_behind(launched):
