@@ -149,17 +149,15 @@ class EpsilonMeans:
         self._bound = np.full((n_robots, cap), np.inf, dtype=np.float32)  # inf: empty slot
         self._last = np.zeros((n_robots, dim))
         self._reach = (self.epsilon + self._MARGIN).astype(np.float32)
-        self._rows = np.arange(n_robots)
         self._nearest = np.empty(n_robots, dtype=np.int64)
         self._kernel = _compiled_search()
-        self._search(self._last[:0])  # compiled (or loaded from numba's cache) now, not mid-run
+        # compiled (or loaded from numba's cache) now, not mid-run: a call on zero robots
+        self._kernel(*(a[:0] for a in self._search_args(self._last)))
 
-    def _search(self, x: np.ndarray) -> None:
-        """The compiled search over the first ``len(x)`` robots (all of them, but at warm-up)."""
-        k = len(x)
-        self._kernel(
-            x, self._last[:k], self.centroids[:k], self.counts[:k], self._bound[:k], self.n[:k],
-            self._reach[:k], self.epsilon[:k], self._nearest[:k],
+    def _search_args(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        return (
+            x, self._last, self.centroids, self.counts, self._bound, self.n, self._reach,
+            self.epsilon, self._nearest,
         )  # fmt: skip
 
     @property
@@ -193,7 +191,7 @@ class EpsilonMeans:
         x = np.ascontiguousarray(x, dtype=float)
         if not x.flags.writeable:  # a read-only array is another signature: another compile
             x = x.copy()
-        self._search(x)
+        self._kernel(*self._search_args(x))
         self._last = x
         nearest = self._nearest
         if nearest.min() >= 0:
