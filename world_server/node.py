@@ -22,11 +22,13 @@ the counters are in the `WorldStatus` published every second.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -337,29 +339,35 @@ class WorldNode:
         so agents that start together also begin together, however long each takes to load."""
         if self.start_robots <= 0:
             return
-        deadline = time.monotonic() + self.start_timeout_s
-        while len(self.robot_index) < self.start_robots and not self.stopping:
+        joined = self._wait(
+            lambda: len(self.robot_index) >= self.start_robots,
+            time.monotonic() + self.start_timeout_s,
+        )
+        if joined:
+            log.info("%d robots joined: the clock starts", len(self.robot_index))
+        elif not self.stopping:
+            log.warning(
+                "%d of %d robots joined within %.0f s: starting without the others",
+                len(self.robot_index),
+                self.start_robots,
+                self.start_timeout_s,
+            )
+
+    def _wait_for_members(self) -> None:
+        self._wait(lambda: bool(self.members))
+
+    def _wait(self, done: Callable[[], bool], deadline: float = math.inf) -> bool:
+        """Handle events (status every 0.2 s when idle) until `done`; False if the deadline
+        or a stop came first."""
+        while not done():
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                log.warning(
-                    "%d of %d robots joined within %.0f s: starting without the others",
-                    len(self.robot_index),
-                    self.start_robots,
-                    self.start_timeout_s,
-                )
-                return
+            if remaining <= 0 or self.stopping:
+                return False
             try:
                 self._handle(self.events.get(timeout=min(remaining, 0.2)))
             except queue.Empty:
                 self._publish_status()
-        log.info("%d robots joined: the clock starts", len(self.robot_index))
-
-    def _wait_for_members(self) -> None:
-        while not self.members and not self.stopping:
-            try:
-                self._handle(self.events.get(timeout=0.2))
-            except queue.Empty:
-                self._publish_status()
+        return True
 
     def _drain(self) -> None:
         while True:

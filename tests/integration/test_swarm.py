@@ -172,11 +172,9 @@ def _status_ticks(endpoint, run_id, stop):
 
 def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp_path):
     """--start-robots 2 with one agent: after --start-timeout the clock runs with that one."""
-    import socket
+    from experiments.launch import free_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = tmp_path / "config.toml"
     cfg.write_text("[run]\nevaluations = 1000\nsteps = 50\n")
     common = ["--run-id", "wait", "--config", str(cfg)]
@@ -186,26 +184,15 @@ def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp
     agent_cmd += ["--fitness", "displacement", "--connect", endpoint]
     world_log, agent_log = tmp_path / "world.log", tmp_path / "agent.log"
     procs = []
+
+    def spawn(cmd, log):
+        with open(log, "wb") as fh:
+            procs.append(subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT))
+
     try:
-        with open(world_log, "wb") as fh:
-            procs.append(
-                subprocess.Popen(
-                    world_cmd,
-                    stdout=fh,
-                    stderr=subprocess.STDOUT,
-                    cwd=ROOT,
-                )
-            )
+        spawn(world_cmd, world_log)
         wait_for(lambda: b"READY" in world_log.read_bytes(), 60, "the world")
-        with open(agent_log, "wb") as fh:
-            procs.append(
-                subprocess.Popen(
-                    agent_cmd,
-                    stdout=fh,
-                    stderr=subprocess.STDOUT,
-                    cwd=ROOT,
-                )
-            )
+        spawn(agent_cmd, agent_log)
         wait_for(
             lambda: (
                 b"1 of 2 robots joined within 2 s: starting without the others"
