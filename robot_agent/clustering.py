@@ -6,7 +6,8 @@ else ``n_i += 1``. Centroids never move. Distances are Euclidean; ties go to the
 centroid; a point exactly at epsilon joins the cluster (a new one is made only past epsilon).
 
 `EpsilonMeans` runs this online, tick by tick, for K robots at once (what each robot does on
-board); its nearest-centroid search is one compiled loop (numba) over robots and centroids.
+board); its nearest-centroid search is one compiled loop (numba) over robots and centroids,
+which measures the distance to every centroid.
 `epsilon_means` is the end-of-evaluation form over a whole stream, vectorised over time with
 numpy; it gives exactly the same centroids and counts. Both compute a distance the same way:
 the squares of the d differences summed in index order, then the square root (`norms`), so
@@ -67,43 +68,60 @@ def distances(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     return norms(centroids - points[..., None, :])
 
 
-def _nearest_within(x, last, centroids, counts, bound, n, reach, epsilon, nearest):
-    """One tick of every robot's search; see `EpsilonMeans`. Writes ``nearest[r]`` (-1: none).
+def _assign(x, centroids, counts, n, overflow, epsilon, limit, max_clusters, acc):
+    """One tick of every robot's epsilon-means; see `EpsilonMeans`. Returns the largest ``n``.
 
-    For robot r, each centroid's float32 lower bound is lowered by how far r's vector moved;
-    where it stays within ``reach[r]`` the exact float64 distance replaces it. The nearest
-    centroid within ``epsilon[r]`` (the older on ties) gets one more count.
+    For robot r, the squared distances to its ``n[r]`` centroids, stored by coordinate
+    (``centroids[r, j, c]``), are summed coordinate by coordinate into ``acc``: each inner loop
+    runs over centroids, so the compiler vectorises it, and each distance still adds its
+    squares in index order. Only a sum within ``limit[r]`` (epsilon squared, with a margin) is
+    taken to its square root and compared with ``epsilon[r]``; the nearest (the older on ties)
+    gets one more count. With none within epsilon, ``x[r]`` becomes centroid ``n[r]`` (the
+    caller keeps a free slot), or, in a full table, is counted in the nearest of all.
     """
     k, d = x.shape
+    largest = 0
     for r in range(k):
-        acc = 0.0
-        for j in range(d):
-            step = x[r, j] - last[r, j]
-            acc += step * step
-        moved = np.float32(np.sqrt(acc))
+        m = n[r]
+        x0 = x[r, 0]
+        for c in range(m):
+            step = centroids[r, 0, c] - x0
+            acc[c] = step * step
+        for j in range(1, d):
+            xj = x[r, j]
+            for c in range(m):
+                step = centroids[r, j, c] - xj
+                acc[c] += step * step
         best = -1
         best_dist = np.inf
-        for c in range(n[r]):
-            low = bound[r, c] - moved
-            if low <= reach[r]:
-                acc = 0.0
-                for j in range(d):
-                    step = centroids[r, c, j] - x[r, j]
-                    acc += step * step
-                dist = np.sqrt(acc)
-                low = np.float32(dist)
+        for c in range(m):
+            if acc[c] <= limit[r]:
+                dist = np.sqrt(acc[c])
                 if dist <= epsilon[r] and dist < best_dist:
                     best = c
                     best_dist = dist
-            bound[r, c] = low
-        nearest[r] = best
+        if best < 0 and m >= max_clusters:  # full: the nearest of all, however far
+            for c in range(m):
+                dist = np.sqrt(acc[c])
+                if dist < best_dist:
+                    best = c
+                    best_dist = dist
+            overflow[r] += 1
         if best >= 0:
             counts[r, best] += 1
+        else:
+            for j in range(d):
+                centroids[r, j, m] = x[r, j]
+            counts[r, m] = 1
+            m += 1
+            n[r] = m
+        largest = max(largest, m)
+    return largest
 
 
 @functools.cache
 def _compiled_search() -> Callable[..., None]:
-    """`_nearest_within` compiled by numba, or loaded from numba's on-disk cache.
+    """`_assign` compiled by numba, or loaded from numba's on-disk cache.
 
     numba is imported here, not with the module: it costs each process about 50 MB and half a
     second, which only robots that cluster (curiosity, discovery) need to pay. Where numba
@@ -113,25 +131,31 @@ def _compiled_search() -> Callable[..., None]:
     import numba
 
     try:
-        return numba.njit(cache=True)(_nearest_within)
+        return numba.njit(cache=True)(_assign)
     except RuntimeError as err:  # numba: "cannot cache function ...: no locator available"
         log.warning("compiling the clustering search without a disk cache: %s", err)
-        return numba.njit(_nearest_within)
+        return numba.njit(_assign)
 
 
 class EpsilonMeans:
     """Online epsilon-means for K robots, each with its own epsilon and its own table.
 
     Only centroids within epsilon of ``x_t`` matter: if there are none, ``x_t`` starts a new
-    cluster whichever centroid is nearest. Each (robot, centroid) pair keeps a lower bound on
-    their distance, lowered every tick by how far the robot's sensori-motor vector moved
-    (triangle inequality: ``d(x_t, c) >= d(x_{t-1}, c) - d(x_t, x_{t-1})``). Exact distances
-    are computed only where the bound is within epsilon (plus a margin for the float32 bounds'
-    rounding), with the float64 arithmetic of `epsilon_means`, so the result is exactly that
-    of the brute-force search, at a fraction of its cost for robots that move smoothly.
+    cluster whichever centroid is nearest. The search is brute force, in the float64
+    arithmetic of `epsilon_means`. Centroids are stored by coordinate, ``(K, d, capacity)``,
+    so that the distances to all of a robot's centroids are computed in vector instructions.
+
+    Why brute force: a sensori-motor vector moves about 0.5 a tick in a maze (the mean over
+    the robots of the paper protocol's last evaluations: the rays sweep the walls as a robot
+    turns), more than epsilon. Lower bounds from the triangle inequality
+    (``d(x_t, c) >= d(x_{t-1}, c) - d(x_t, x_{t-1})``), the search before this one, still
+    needed the exact distance for 43% of the pairs there. On 500 ticks recorded at that
+    point (22 robots, 12,600 centroids in all), the bounds took 59-89 us a tick and this
+    search 27 us.
     """
 
-    _MARGIN = 1e-5  # bounds are float32 (a filter only; exact distances are float64)
+    # a filter on squared distances only: epsilon itself is compared after the square root
+    _MARGIN = 1e-6
 
     def __init__(
         self, epsilon: np.ndarray | float, dim: int, *, n_robots: int, max_clusters: int = 1024
@@ -142,22 +166,21 @@ class EpsilonMeans:
         self.dim = dim
         self.max_clusters = max_clusters
         cap = min(16, max_clusters)
-        self.centroids = np.zeros((n_robots, cap, dim))
+        self.centroids = np.zeros((n_robots, dim, cap))  # by coordinate: [robot, j, cluster]
         self.counts = np.zeros((n_robots, cap), dtype=np.int64)
         self.n = np.zeros(n_robots, dtype=np.int64)
         self.overflow = np.zeros(n_robots, dtype=np.int64)
-        self._bound = np.full((n_robots, cap), np.inf, dtype=np.float32)  # inf: empty slot
-        self._last = np.zeros((n_robots, dim))
-        self._reach = (self.epsilon + self._MARGIN).astype(np.float32)
-        self._nearest = np.empty(n_robots, dtype=np.int64)
+        self._limit = (self.epsilon * (1.0 + self._MARGIN)) ** 2
+        self._acc = np.empty(cap)
         self._kernel = _compiled_search()
         # compiled (or loaded from numba's cache) now, not mid-run: a call on zero robots
-        self._kernel(*(a[:0] for a in self._search_args(self._last)))
+        args = self._args(np.zeros((n_robots, dim)))
+        self._kernel(*(a[:0] if isinstance(a, np.ndarray) else a for a in args))
 
-    def _search_args(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _args(self, x: np.ndarray) -> tuple:
         return (
-            x, self._last, self.centroids, self.counts, self._bound, self.n, self._reach,
-            self.epsilon, self._nearest,
+            x, self.centroids, self.counts, self.n, self.overflow, self.epsilon, self._limit,
+            self.max_clusters, self._acc,
         )  # fmt: skip
 
     @property
@@ -172,60 +195,41 @@ class EpsilonMeans:
         p = len(counts)
         if p > self.max_clusters:
             raise ValueError(f"table of {p} clusters exceeds max_clusters={self.max_clusters}")
-        self._ensure(p)
-        self.centroids[row, :p] = centroids
+        self._ensure(p + 1)  # the kernel writes a new centroid into a free slot
+        self.centroids[row, :, :p] = np.asarray(centroids, dtype=float).reshape(p, self.dim).T
         self.counts[row] = 0
         self.counts[row, :p] = counts
         self.n[row] = p
         self.overflow[row] = 0
-        self._bound[row] = np.inf
-        self._bound[row, :p] = 0.0  # unknown: compute at the next tick
 
     def table(self, row: int) -> tuple[np.ndarray, np.ndarray]:
         """Copies of robot `row`'s centroids (p, d) and counts (p,)."""
         p = int(self.n[row])
-        return self.centroids[row, :p].copy(), self.counts[row, :p].copy()
+        return self.centroids[row, :, :p].T.copy(), self.counts[row, :p].copy()
 
     def observe(self, x: np.ndarray) -> None:
         """Assign one sensori-motor vector per robot, x (K, d)."""
         x = np.ascontiguousarray(x, dtype=float)
         if not x.flags.writeable:  # a read-only array is another signature: another compile
             x = x.copy()
-        self._kernel(*self._search_args(x))
-        self._last = x
-        nearest = self._nearest
-        if nearest.min() >= 0:
-            return
-        lonely = np.flatnonzero(nearest < 0)
-        full = self.n[lonely] >= self.max_clusters
-        if full.any():  # counted in the nearest of all centroids, however far
-            for row in lonely[full]:
-                p = int(self.n[row])
-                j = int(distances(x[row], self.centroids[row, :p]).argmin())
-                self.counts[row, j] += 1
-                self.overflow[row] += 1
-        self._create(lonely[~full], x[lonely[~full]])
-
-    def _create(self, rows: np.ndarray, x: np.ndarray) -> None:
-        if len(rows) == 0:
-            return
-        slots = self.n[rows]
-        self._ensure(int(slots.max()) + 1)
-        self.centroids[rows, slots] = x
-        self.counts[rows, slots] = 1
-        self._bound[rows, slots] = 0.0
-        self.n[rows] += 1
+        if x.shape != (self.n_robots, self.dim):
+            raise ValueError(f"expected ({self.n_robots}, {self.dim}) vectors, got {x.shape}")
+        largest = self._kernel(*self._args(x))
+        if largest >= self.centroids.shape[2]:
+            self._ensure(largest + 1)
 
     def _ensure(self, size: int) -> None:
-        cap = self.centroids.shape[1]
+        """Room for `size` centroids a robot (never more than max_clusters)."""
+        cap = self.centroids.shape[2]
+        size = min(size, self.max_clusters)
         if size <= cap:
             return
         new = min(self.max_clusters, max(size, 2 * cap))
         grow = new - cap
         k = self.n_robots
-        self.centroids = np.concatenate([self.centroids, np.zeros((k, grow, self.dim))], 1)
+        self.centroids = np.concatenate([self.centroids, np.zeros((k, self.dim, grow))], 2)
         self.counts = np.concatenate([self.counts, np.zeros((k, grow), dtype=np.int64)], 1)
-        self._bound = np.concatenate([self._bound, np.full((k, grow), np.inf, dtype=np.float32)], 1)
+        self._acc = np.empty(new)
 
 
 def epsilon_means(

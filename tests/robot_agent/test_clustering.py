@@ -163,7 +163,7 @@ def test_without_a_writable_numba_cache_the_search_is_compiled_anyway(monkeypatc
 
     def njit(*args, **kwargs):
         if kwargs.get("cache"):
-            raise RuntimeError("cannot cache function '_nearest_within': no locator available")
+            raise RuntimeError("cannot cache function '_assign': no locator available")
         return real(*args, **kwargs)
 
     monkeypatch.setattr(numba, "njit", njit)
@@ -174,3 +174,13 @@ def test_without_a_writable_numba_cache_the_search_is_compiled_anyway(monkeypatc
         assert "without a disk cache" in caplog.text
     finally:
         clustering._compiled_search.cache_clear()  # the next clusterer uses the cached kernel
+
+
+def test_vectors_of_the_wrong_shape_are_refused_before_the_compiled_search():
+    """The compiled loop does not check bounds: a short batch would read past its arrays."""
+    em = EpsilonMeans(0.2, 3, n_robots=2)
+    for bad in (np.zeros((1, 3)), np.zeros((2, 4)), np.zeros(3)):
+        with pytest.raises(ValueError, match="expected"):
+            em.observe(bad)
+    em.observe(np.zeros((2, 3)))
+    assert em.n.tolist() == [1, 1]
