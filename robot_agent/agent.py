@@ -114,6 +114,7 @@ class AgentBatch:
         ]
         aux = [np.random.default_rng(aux_seed) for _, aux_seed in streams]
         self.groups = self._build_groups(aux)
+        self._observers = [g for g in self.groups if g.fitness.observes_ticks]
         self._cluster_rows, self.clusters = self._build_clusterer()
         self._group_of = np.zeros(self.k, dtype=np.int64)
         self._row_in_group = np.zeros(self.k, dtype=np.int64)
@@ -187,7 +188,7 @@ class AgentBatch:
             tick = TickView(readings, motors, sms, sense.translation_units, sense.rotation_deg)
             if self.clusters is not None:
                 self.clusters.observe(sms[self._cluster_rows])
-            for g in self.groups:
+            for g in self._observers:
                 g.fitness.observe(tick.rows(g.index))
             self.step += 1
             if self.step == self.config.steps:

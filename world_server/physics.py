@@ -188,8 +188,12 @@ class Physics:
         vel = self._vel.reshape(-1, 2)
         vel[:n] = velocity if self._identity else velocity[self._order]
         self._set_velocities()
-        for _ in range(1 + self._settle_steps):
-            self.space.step(1.0)
+        self.space.step(1.0)  # pymunk's bookkeeping: new bodies' checks, deferred adds
+        native_step, space = pb.lib.cpSpaceStep, self.space._space
+        for _ in range(self._settle_steps):
+            # what Space.step does besides this call is empty here: no body was added since
+            # the first step, and no collision handler or post-step callback is installed
+            native_step(space, 1.0)
         return self.positions()
 
     # -- internals ----------------------------------------------------------------------

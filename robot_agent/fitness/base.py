@@ -77,6 +77,9 @@ class Fitness(ABC):
     name: ClassVar[str]
     #: This fitness needs the world to send the robot its own position (only novelty does).
     uses_position: ClassVar[bool] = False
+    #: False: `observe` does nothing, and the batch does not call it (saves its slicing of the
+    #: tick's arrays, every tick). A fitness may set it per instance in its ``__init__``.
+    observes_ticks: bool = True
 
     def __init__(self, config: Any, context: FitnessContext, n: int) -> None:
         self.config = config

@@ -38,6 +38,7 @@ class CuriosityFitness(Fitness):
     def __init__(self, config: CuriosityConfig, context: FitnessContext, n: int) -> None:
         super().__init__(config, context, n)
         self._kmeans = config.clustering == "kmeans"
+        self.observes_ticks = self._kmeans  # epsilon-means is fed by the batch's clusterer
         if self._kmeans:
             self.kmeans = KMeans(config.k, iterations=config.kmeans_iterations)
             self._stream = np.zeros((n, context.steps, context.sms_dim))

@@ -82,6 +82,8 @@ class DiscoveryFitness(Fitness):
         self._start_entropy[row] = table.entropy()
         self._start_counts[row] = table.counts.copy()
 
+    observes_ticks = False
+
     def observe(self, tick: TickView) -> None:
         pass  # the batch's shared clusterer updates this robot's table every tick
 

@@ -112,6 +112,8 @@ class NoveltyFitness(Fitness):
         self.parent_b: list[np.ndarray | None] = [None] * n
         self._last_b: list[np.ndarray | None] = [None] * n
 
+    observes_ticks = False
+
     def observe(self, tick: TickView) -> None:
         pass  # only the end point matters
 

@@ -189,3 +189,22 @@ def test_only_robots_that_cluster_load_the_compiled_search(fitnesses, loads_numb
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.strip() == str(loads_numba)
+
+
+def test_the_batch_hands_ticks_to_every_fitness_that_observes_them():
+    """Fitnesses whose `observe` does nothing are skipped; the others see every tick."""
+    from robot_agent.agent import FitnessConfig
+    from robot_agent.fitness.curiosity import CuriosityConfig
+
+    fit = FitnessConfig(curiosity=CuriosityConfig(clustering="kmeans", k=8))
+    cfg = AgentConfig(evaluations=1, steps=60, fitness=fit)
+    ids = [0, 1, 2, 3]
+    agent = AgentBatch(ids, FITS, [robot_seed(0, r) for r in ids], config=cfg)
+    observed = {g.name for g in agent._observers}
+    assert observed == {"curiosity", "displacement"}  # k-means curiosity keeps its own stream
+    reports, agent, _, _ = run(ids, FITS, agent=agent, evaluations=1, steps=60)
+    kmeans = next(g.fitness for g in agent.groups if g.name == "curiosity")
+    assert kmeans._t.tolist() == [60]
+    by_fit = {FITS[r.robot_id]: r for r in reports}
+    assert by_fit["curiosity"].sms_count > 1 and by_fit["curiosity"].fitness > 0
+    assert by_fit["displacement"].fitness > 0
