@@ -68,50 +68,73 @@ def distances(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     return norms(centroids - points[..., None, :])
 
 
-def _assign(x, centroids, counts, n, overflow, epsilon, limit, max_clusters, acc):
+_U32 = 2.0**-24  # float32 unit roundoff
+
+
+def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_clusters, acc):
     """One tick of every robot's epsilon-means; see `EpsilonMeans`. Returns the largest ``n``.
 
-    For robot r, the squared distances to its ``n[r]`` centroids, stored by coordinate
-    (``centroids[r, j, c]``), are summed coordinate by coordinate into ``acc``: each inner loop
-    runs over centroids, so the compiler vectorises it, and each distance still adds its
-    squares in index order. Only a sum within ``limit[r]`` (epsilon squared, with a margin) is
-    taken to its square root and compared with ``epsilon[r]``; the nearest (the older on ties)
-    gets one more count. With none within epsilon, ``x[r]`` becomes centroid ``n[r]`` (the
-    caller keeps a free slot), or, in a full table, is counted in the nearest of all.
+    For robot r: float32 squared distances to its ``n[r]`` centroids, from their float32
+    copies stored by coordinate (``filt[r, j, c]``), are summed coordinate by coordinate into
+    ``acc`` (each inner loop runs over centroids, so the compiler vectorises it). Only the
+    pairs within the float32 limit get their exact float64 distance (that of `norms`), and
+    the nearest within ``epsilon[r]`` (the older on ties) gets one more count. With none,
+    ``x[r]`` becomes centroid ``n[r]`` (the caller keeps a free slot); in a full table, it is
+    counted in the nearest of all, found by the same two passes.
     """
     k, d = x.shape
     largest = 0
     for r in range(k):
         m = n[r]
-        x0 = x[r, 0]
+        big = scale[r]
+        for j in range(d):
+            if abs(x[r, j]) > big:
+                big = abs(x[r, j])
+        scale[r] = big
+        slack = np.sqrt(d) * 4.01 * _U32 * big  # float32 rounding of coordinates, differences
+        widen = 1.01 * (d + 2) * _U32  # and of the sum of squares (EpsilonMeans explains it)
+        x0 = np.float32(x[r, 0])
         for c in range(m):
-            step = centroids[r, 0, c] - x0
+            step = filt[r, 0, c] - x0
             acc[c] = step * step
         for j in range(1, d):
-            xj = x[r, j]
+            xj = np.float32(x[r, j])
             for c in range(m):
-                step = centroids[r, j, c] - xj
+                step = filt[r, j, c] - xj
                 acc[c] += step * step
         best = -1
         best_dist = np.inf
-        for c in range(m):
-            if acc[c] <= limit[r]:
-                dist = np.sqrt(acc[c])
-                if dist <= epsilon[r] and dist < best_dist:
-                    best = c
-                    best_dist = dist
-        if best < 0 and m >= max_clusters:  # full: the nearest of all, however far
+        reach = epsilon[r]
+        for _stage in range(2):  # 0: within epsilon; 1: a full table's nearest of all
+            # every pair whose exact distance is within reach has a float32 sum within this
+            limit = (reach * (1.0 + 1e-12) + slack) ** 2 * (1.0 + widen)
+            limit32 = np.float32(limit * (1.0 + 4.0 * _U32))  # rounded to float32 upwards
             for c in range(m):
-                dist = np.sqrt(acc[c])
-                if dist < best_dist:
-                    best = c
-                    best_dist = dist
+                if acc[c] <= limit32:
+                    exact = 0.0
+                    for j in range(d):
+                        step = centroids[r, c, j] - x[r, j]
+                        exact += step * step
+                    dist = np.sqrt(exact)
+                    if dist <= reach and dist < best_dist:
+                        best = c
+                        best_dist = dist
+            if best >= 0 or m < max_clusters:
+                break
+            # stage 1, a full table: the nearest of all, however far. It is no farther than
+            # the centroid of the smallest float32 sum, whose distance this bounds from above.
             overflow[r] += 1
+            low = np.inf
+            for c in range(m):
+                low = min(low, acc[c])
+            reach = np.sqrt(low / (1.0 - widen)) * (1.0 + 1e-12) + slack
+            best = 0  # stays so only for a NaN vector: np.argmin's answer
         if best >= 0:
             counts[r, best] += 1
         else:
             for j in range(d):
-                centroids[r, j, m] = x[r, j]
+                centroids[r, m, j] = x[r, j]
+                filt[r, j, m] = x[r, j]
             counts[r, m] = 1
             m += 1
             n[r] = m
@@ -141,21 +164,31 @@ class EpsilonMeans:
     """Online epsilon-means for K robots, each with its own epsilon and its own table.
 
     Only centroids within epsilon of ``x_t`` matter: if there are none, ``x_t`` starts a new
-    cluster whichever centroid is nearest. The search is brute force, in the float64
-    arithmetic of `epsilon_means`. Centroids are stored by coordinate, ``(K, d, capacity)``,
-    so that the distances to all of a robot's centroids are computed in vector instructions.
+    cluster whichever centroid is nearest. The search measures every centroid, in two passes:
 
-    Why brute force: a sensori-motor vector moves about 0.5 a tick in a maze (the mean over
-    the robots of the paper protocol's last evaluations: the rays sweep the walls as a robot
-    turns), more than epsilon. Lower bounds from the triangle inequality
+    1. float32 squared distances from float32 copies of the centroids stored by coordinate,
+       ``(K, d, capacity)``, so that the compiler vectorises the loop over centroids (8
+       centroids an instruction, half the memory of float64);
+    2. the exact float64 distance of `epsilon_means` (`norms`) for the pairs that pass, and
+       only those can join.
+
+    The first pass never drops a pair within epsilon. With every coordinate of the robot's
+    vectors and centroids at most ``s`` in magnitude (``scale``, tracked per robot) and
+    ``u = 2**-24``, rounding to float32 moves each coordinate difference by at most
+    ``4.01 u s``, hence the distance by at most ``sqrt(d) 4.01 u s``; summing d squares in
+    float32 adds a relative ``(d + 2) u`` at most. The limit is epsilon widened by both, and
+    rounded up to float32.
+
+    Why every centroid: a sensori-motor vector moves about 0.5 a tick in a maze (the mean
+    over the robots of the paper protocol's last evaluations: the rays sweep the walls as a
+    robot turns), more than epsilon. Lower bounds from the triangle inequality
     (``d(x_t, c) >= d(x_{t-1}, c) - d(x_t, x_{t-1})``), the search before this one, still
     needed the exact distance for 43% of the pairs there. On 500 ticks recorded at that
-    point (22 robots, 12,600 centroids in all), the bounds took 59-89 us a tick and this
-    search 27 us.
+    point (22 robots, 12,600 centroids in all), `observe` took 122 us a tick with those
+    bounds, 34 us with a single float64 pass over every centroid, and 21 us with these two
+    passes (160, 60 and 46 us with the caches flushed between ticks, as a world's step does
+    in a run), all three with the same counts.
     """
-
-    # a filter on squared distances only: epsilon itself is compared after the square root
-    _MARGIN = 1e-6
 
     def __init__(
         self, epsilon: np.ndarray | float, dim: int, *, n_robots: int, max_clusters: int = 1024
@@ -166,12 +199,13 @@ class EpsilonMeans:
         self.dim = dim
         self.max_clusters = max_clusters
         cap = min(16, max_clusters)
-        self.centroids = np.zeros((n_robots, dim, cap))  # by coordinate: [robot, j, cluster]
+        self.centroids = np.zeros((n_robots, cap, dim))
         self.counts = np.zeros((n_robots, cap), dtype=np.int64)
         self.n = np.zeros(n_robots, dtype=np.int64)
         self.overflow = np.zeros(n_robots, dtype=np.int64)
-        self._limit = (self.epsilon * (1.0 + self._MARGIN)) ** 2
-        self._acc = np.empty(cap)
+        self._filter = np.zeros((n_robots, dim, cap), dtype=np.float32)  # [robot, j, cluster]
+        self._scale = np.zeros(n_robots)  # the largest |coordinate| a robot has seen
+        self._acc = np.empty(cap, dtype=np.float32)
         self._kernel = _compiled_search()
         # compiled (or loaded from numba's cache) now, not mid-run: a call on zero robots
         args = self._args(np.zeros((n_robots, dim)))
@@ -179,8 +213,8 @@ class EpsilonMeans:
 
     def _args(self, x: np.ndarray) -> tuple:
         return (
-            x, self.centroids, self.counts, self.n, self.overflow, self.epsilon, self._limit,
-            self.max_clusters, self._acc,
+            x, self.centroids, self._filter, self.counts, self.n, self.overflow, self._scale,
+            self.epsilon, self.max_clusters, self._acc,
         )  # fmt: skip
 
     @property
@@ -196,7 +230,10 @@ class EpsilonMeans:
         if p > self.max_clusters:
             raise ValueError(f"table of {p} clusters exceeds max_clusters={self.max_clusters}")
         self._ensure(p + 1)  # the kernel writes a new centroid into a free slot
-        self.centroids[row, :, :p] = np.asarray(centroids, dtype=float).reshape(p, self.dim).T
+        table = np.asarray(centroids, dtype=float).reshape(p, self.dim)
+        self.centroids[row, :p] = table
+        self._filter[row, :, :p] = table.T
+        self._scale[row] = np.abs(table).max(initial=0.0)
         self.counts[row] = 0
         self.counts[row, :p] = counts
         self.n[row] = p
@@ -205,7 +242,7 @@ class EpsilonMeans:
     def table(self, row: int) -> tuple[np.ndarray, np.ndarray]:
         """Copies of robot `row`'s centroids (p, d) and counts (p,)."""
         p = int(self.n[row])
-        return self.centroids[row, :, :p].T.copy(), self.counts[row, :p].copy()
+        return self.centroids[row, :p].copy(), self.counts[row, :p].copy()
 
     def observe(self, x: np.ndarray) -> None:
         """Assign one sensori-motor vector per robot, x (K, d)."""
@@ -215,21 +252,24 @@ class EpsilonMeans:
         if x.shape != (self.n_robots, self.dim):
             raise ValueError(f"expected ({self.n_robots}, {self.dim}) vectors, got {x.shape}")
         largest = self._kernel(*self._args(x))
-        if largest >= self.centroids.shape[2]:
+        if largest >= self.centroids.shape[1]:
             self._ensure(largest + 1)
 
     def _ensure(self, size: int) -> None:
         """Room for `size` centroids a robot (never more than max_clusters)."""
-        cap = self.centroids.shape[2]
+        cap = self.centroids.shape[1]
         size = min(size, self.max_clusters)
         if size <= cap:
             return
         new = min(self.max_clusters, max(size, 2 * cap))
         grow = new - cap
         k = self.n_robots
-        self.centroids = np.concatenate([self.centroids, np.zeros((k, self.dim, grow))], 2)
+        self.centroids = np.concatenate([self.centroids, np.zeros((k, grow, self.dim))], 1)
+        self._filter = np.concatenate(
+            [self._filter, np.zeros((k, self.dim, grow), dtype=np.float32)], 2
+        )
         self.counts = np.concatenate([self.counts, np.zeros((k, grow), dtype=np.int64)], 1)
-        self._acc = np.empty(new)
+        self._acc = np.empty(new, dtype=np.float32)
 
 
 def epsilon_means(

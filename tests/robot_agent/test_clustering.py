@@ -112,12 +112,27 @@ def test_the_compiled_search_measures_distances_bit_for_bit_as_norms():
     rng = np.random.default_rng(7)
     for _ in range(500):
         a, b = rng.random(10), rng.random(10)
-        dist = float(norms(b - a))
-        for eps, joins in ((dist, True), (np.nextafter(dist, 0.0), False)):
-            em = EpsilonMeans(eps, 10, n_robots=1)
-            em.observe(a[None])
-            em.observe(b[None])
-            assert (em.n[0] == 1) == joins, (a, b, eps)
+        _assert_joins_exactly_at(a, b)
+
+
+@pytest.mark.parametrize("offset", [-7.5, 1e3, 1e6])
+def test_the_float32_first_pass_keeps_every_pair_within_epsilon_far_from_zero(offset):
+    """The float32 pass rounds coordinates by up to 2**-24 of their magnitude; its limit
+    widens epsilon by that, so large coordinates still find their cluster."""
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        a = offset + rng.random(10)
+        _assert_joins_exactly_at(a, a + rng.normal(0, 0.1, 10))
+
+
+def _assert_joins_exactly_at(a, b):
+    """b joins a's cluster at epsilon = their `norms` distance, not one ulp below it."""
+    dist = float(norms(b - a))
+    for eps, joins in ((dist, True), (np.nextafter(dist, 0.0), False)):
+        em = EpsilonMeans(eps, 10, n_robots=1)
+        em.observe(a[None])
+        em.observe(b[None])
+        assert (em.n[0] == 1) == joins, (a, b, eps)
 
 
 def test_per_robot_epsilon_in_one_batch():
