@@ -116,7 +116,8 @@ def run_arena(
             tracker.record(res.xy, res.translation_units)
             tick += 1
             readings = res.readings
-            ends = np.flatnonzero((act.step == steps - 1) & ~act.done)
+            # an AgentBatch steps all its robots together: act.step[0] is every robot's step
+            ends = np.flatnonzero(~act.done) if act.step[0] == steps - 1 else ()
             if len(ends):
                 for row in ends:
                     pending[row] = tracker.finish(row, res.xy[row], res.heading_rad[row])

@@ -75,7 +75,7 @@ class MLPController:
         """
         w1, b1, w2, b2 = layers
         k, h = b1.shape
-        pre = dot_rows(w1, np.repeat(inputs, h, axis=0)).reshape(k, h)
+        pre = dot_rows(w1, np.asarray(inputs).repeat(h, axis=0)).reshape(k, h)
         hidden = np.tanh(pre + b1)
-        out = dot_rows(w2, np.repeat(hidden, N_OUTPUTS, axis=0)).reshape(k, N_OUTPUTS)
+        out = dot_rows(w2, hidden.repeat(N_OUTPUTS, axis=0)).reshape(k, N_OUTPUTS)
         return np.tanh(out + b2)

@@ -142,9 +142,9 @@ class WallIndex:
         cr = ((xy - self.origin) * self.inv_cell).astype(np.int64)  # robots lie inside bounds
         cell = cr @ self._cell_weights
         counts = self.counts[cell]
-        first = np.cumsum(counts) - counts
-        owner = np.repeat(np.arange(len(xy)), counts)
-        pos = np.arange(len(owner)) + np.repeat(self.starts[cell] - first, counts)
+        first = counts.cumsum() - counts  # methods, not np.cumsum / np.repeat: their Python
+        owner = np.arange(len(xy)).repeat(counts)  # wrappers were a third of this function
+        pos = np.arange(len(owner)) + (self.starts[cell] - first).repeat(counts)
         return owner, self.flat[pos], first
 
 
