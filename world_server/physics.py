@@ -114,6 +114,7 @@ class Physics:
         self._vel = np.zeros(0)
         self._active = np.zeros(0, dtype=bool)
         self._stale = False  # robots came or went: native order and buffers to rebuild
+        self._touched = True  # bodies or shapes added or removed since the last step
         if mode == "shared":
             self._add_copy()
 
@@ -188,11 +189,15 @@ class Physics:
         vel = self._vel.reshape(-1, 2)
         vel[:n] = velocity if self._identity else velocity[self._order]
         self._set_velocities()
-        self.space.step(1.0)  # pymunk's bookkeeping: new bodies' checks, deferred adds
+        steps = 1 + self._settle_steps
+        if self._touched:  # pymunk's bookkeeping: new bodies' checks, removed shapes released
+            self.space.step(1.0)
+            self._touched = False
+            steps -= 1
         native_step, space = pb.lib.cpSpaceStep, self.space._space
-        for _ in range(self._settle_steps):
-            # what Space.step does besides this call is empty here: no body was added since
-            # the first step, and no collision handler or post-step callback is installed
+        for _ in range(steps):
+            # what Space.step does besides this call is empty here: nothing was added or
+            # removed since its last call, and no collision handler or callback is installed
             native_step(space, 1.0)
         return self.positions()
 
@@ -204,11 +209,13 @@ class Physics:
         shape.friction = 0.0
         shape.elasticity = 0.0
         self.space.add(body, shape)
+        self._touched = True
         self._bodies[idx] = body
 
     def _despawn(self, idx: int) -> None:
         body = self._require(idx)
         self.space.remove(body, *body.shapes)
+        self._touched = True
         self._bodies[idx] = None
 
     def _require(self, idx: int) -> pymunk.Body:
@@ -246,6 +253,7 @@ class Physics:
             self._rebuild_hash(_hash_size(2 * len(self._copies), self.mode))
         else:
             self.space.add(*new)
+        self._touched = True
         return copy
 
     def _rebuild_hash(self, cells: int) -> None:

@@ -223,3 +223,24 @@ def test_adding_a_thousand_robots_rebuilds_the_hash_and_native_order_only_a_few_
     assert calls["hash"] <= 8  # geometric growth: log2(1000 / 15) + 1
     assert calls["order"] == 1  # once, when the robots are first stepped
     assert world.active.all() and len(world.xy) == 1000
+
+
+def test_shapes_replaced_by_resets_are_released():
+    """A reset replaces a robot's pymunk body and shape. pymunk keeps removed shapes until
+    its next `Space.step`; the physics steps natively when nothing changed, so it must still
+    go through `Space.step` after a change, or every reset would leak a shape."""
+    import gc
+    import weakref
+
+    world = World("hard")
+    world.add_robots(3)
+    gone = []
+    for _ in range(20):
+        (shape,) = world.physics._bodies[1].shapes
+        gone.append(weakref.ref(shape))
+        del shape
+        world.reset([1])
+        for _ in range(3):
+            world.step(np.array([[1.0, 5.0]] * 3))
+    gc.collect()
+    assert sum(ref() is not None for ref in gone) == 0
