@@ -7,8 +7,13 @@ A run directory holds:
   the end of the evaluation in an in-process run, the world's tick in a swarm;
 - ``visits.bin`` / ``visits.idx``: the fine-grid cells (`world_server.trace`) each evaluation
   entered, as little-endian uint16 ids, and how many per evaluation (uint32);
-- ``state.bin``: the robot's checkpoint after its last completed evaluation, replaced
-  atomically (write to a temporary file, then rename).
+- ``state-<n>.bin``: the robot's checkpoint after its last completed evaluation, the n-th.
+  Each is written to a temporary file, renamed to its own new name (atomic), and only then
+  is the one before it removed, so a reader always finds a whole checkpoint. Renaming to a
+  new name, not over ``state.bin``: ext4 flushes a file renamed over another to disk
+  (``auto_da_alloc``), which took 11-13 ms for the 44 checkpoints of one evaluation of the
+  paper protocol against 2.5-3 ms this way, measured on this project's machine (about 20 s
+  of a worker's 20 minutes). A ``state.bin`` of an older run directory is still read.
 
 The checkpoint is the authority: on resume the other files are cut back to the evaluations it
 covers, so a crash loses at most the evaluation in flight and never leaves a torn row.
@@ -112,7 +117,8 @@ class RunFiles:
         self.csv = self.directory / "evaluations.csv"
         self.visits = self.directory / "visits.bin"
         self.index = self.directory / "visits.idx"
-        self.state = self.directory / "state.bin"
+        self.legacy_state = self.directory / "state.bin"
+        self._written: list[Path] | None = None  # checkpoint files on disk, once listed
         self._csv_fh = None
         self._visits_fh = None
         self._index_fh = None
@@ -134,13 +140,31 @@ class RunFiles:
         self._index_fh = open(self.index, "ab")  # noqa: SIM115
         return done, state
 
+    def _checkpoints(self) -> list[tuple[int, Path]]:
+        """The checkpoint files present, as (evaluations in the name, path), oldest first."""
+        found = []
+        for path in self.directory.glob("state-*.bin"):
+            number = path.name[len("state-") : -len(".bin")]
+            if number.isdigit():
+                found.append((int(number), path))
+        return sorted(found)
+
+    @property
+    def state(self) -> Path | None:
+        """The newest checkpoint file, or None."""
+        found = self._checkpoints()
+        if found:
+            return found[-1][1]
+        return self.legacy_state if self.legacy_state.exists() else None
+
     def read_checkpoint(self) -> tuple[int, bytes | None]:
         """(evaluations the checkpoint covers, the state), or (0, None) without one."""
-        if not self.state.exists():
+        path = self.state
+        if path is None:
             return 0, None
-        raw = self.state.read_bytes()
+        raw = path.read_bytes()
         if len(raw) < 12 or raw[:4] != _MAGIC:
-            raise ValueError(f"{self.state}: not a curiosity-swarm checkpoint")
+            raise ValueError(f"{path}: not a curiosity-swarm checkpoint")
         return int.from_bytes(raw[4:12], "little"), raw[12:]
 
     def append(self, row: dict, fine_cells: np.ndarray) -> None:
@@ -154,7 +178,16 @@ class RunFiles:
 
     def checkpoint(self, evaluations: int, state: bytes) -> None:
         """Record that `evaluations` are complete, with the state to resume from."""
-        write_atomic(self.state, _MAGIC + evaluations.to_bytes(8, "little") + state)
+        if self._written is None:  # listed once: later checkpoints know what they replace
+            self._written = [p for _, p in self._checkpoints()]
+            if self.legacy_state.exists():
+                self._written.append(self.legacy_state)
+        new = self.directory / f"state-{evaluations}.bin"
+        write_atomic(new, _MAGIC + evaluations.to_bytes(8, "little") + state)
+        for path in self._written:
+            if path != new:
+                path.unlink(missing_ok=True)
+        self._written = [new]
 
     def close(self) -> None:
         for fh in (self._csv_fh, self._visits_fh, self._index_fh):
