@@ -140,22 +140,21 @@ class RunFiles:
         self._index_fh = open(self.index, "ab")  # noqa: SIM115
         return done, state
 
-    def _checkpoints(self) -> list[tuple[int, Path]]:
-        """The checkpoint files present, as (evaluations in the name, path), oldest first."""
-        found = []
+    def _checkpoints(self) -> list[Path]:
+        """The checkpoint files present, oldest first (an older layout's state.bin first)."""
+        numbered = []
         for path in self.directory.glob("state-*.bin"):
             number = path.name[len("state-") : -len(".bin")]
             if number.isdigit():
-                found.append((int(number), path))
-        return sorted(found)
+                numbered.append((int(number), path))
+        legacy = [self.legacy_state] if self.legacy_state.exists() else []
+        return legacy + [path for _, path in sorted(numbered)]
 
     @property
     def state(self) -> Path | None:
         """The newest checkpoint file, or None."""
         found = self._checkpoints()
-        if found:
-            return found[-1][1]
-        return self.legacy_state if self.legacy_state.exists() else None
+        return found[-1] if found else None
 
     def read_checkpoint(self) -> tuple[int, bytes | None]:
         """(evaluations the checkpoint covers, the state), or (0, None) without one."""
@@ -179,9 +178,7 @@ class RunFiles:
     def checkpoint(self, evaluations: int, state: bytes) -> None:
         """Record that `evaluations` are complete, with the state to resume from."""
         if self._written is None:  # listed once: later checkpoints know what they replace
-            self._written = [p for _, p in self._checkpoints()]
-            if self.legacy_state.exists():
-                self._written.append(self.legacy_state)
+            self._written = self._checkpoints()
         new = self.directory / f"state-{evaluations}.bin"
         write_atomic(new, _MAGIC + evaluations.to_bytes(8, "little") + state)
         for path in self._written:

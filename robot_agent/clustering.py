@@ -143,7 +143,7 @@ def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_cluster
 
 
 @functools.cache
-def _compiled_search() -> Callable[..., None]:
+def _compiled_search() -> Callable[..., int]:
     """`_assign` compiled by numba, or loaded from numba's on-disk cache.
 
     numba is imported here, not with the module: it costs each process about 50 MB and half a
@@ -168,7 +168,7 @@ class EpsilonMeans:
 
     1. float32 squared distances from float32 copies of the centroids stored by coordinate,
        ``(K, d, capacity)``, so that the compiler vectorises the loop over centroids (8
-       centroids an instruction, half the memory of float64);
+       centroids an AVX2 instruction on this project's machine, half the memory of float64);
     2. the exact float64 distance of `epsilon_means` (`norms`) for the pairs that pass, and
        only those can join.
 

@@ -143,7 +143,7 @@ class WallIndex:
         cell = cr @ self._cell_weights
         counts = self.counts[cell]
         first = counts.cumsum() - counts  # methods, not np.cumsum / np.repeat: their Python
-        owner = np.arange(len(xy)).repeat(counts)  # wrappers were a third of this function
+        owner = np.arange(len(xy)).repeat(counts)  # wrappers cost 28% of this function
         pos = np.arange(len(owner)) + (self.starts[cell] - first).repeat(counts)
         return owner, self.flat[pos], first
 

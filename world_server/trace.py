@@ -44,7 +44,7 @@ class VisitTracker:
         self._origin = np.array(self.grid.origin)
         self._inv = 1.0 / self.grid.side_units
         self._cols = np.array([1, self.grid.cols], dtype=np.int64)
-        self._last_cell = np.array([self.grid.cols - 1, self.grid.rows - 1], dtype=np.int64)
+        self._max_cell = np.array([self.grid.cols - 1, self.grid.rows - 1], dtype=np.int64)
         self.resize(capacity)
 
     def resize(self, capacity: int) -> None:
@@ -61,7 +61,7 @@ class VisitTracker:
         """Mark the cells of every robot's position (N, 2) after a step, and add the step's
         achieved translation (N,) to its path (rows of removed robots: NaN)."""
         cr = ((xy - self._origin) * self._inv).astype(np.int64)
-        np.minimum(np.maximum(cr, 0, out=cr), self._last_cell, out=cr)  # np.clip: 2x slower
+        np.minimum(np.maximum(cr, 0, out=cr), self._max_cell, out=cr)  # np.clip: 2x slower
         self._visited[self._rows, cr @ self._cols] = True
         d = xy - self.goal
         np.minimum(self._best_d2, np.einsum("ij,ij->i", d, d), out=self._best_d2)
