@@ -89,6 +89,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=1.0,
         help="lockstep: seconds the world waits for an agent before leaving it out",
     )
+    p.add_argument(
+        "--own-shard-robots",
+        type=int,
+        default=None,
+        metavar="K",
+        help="isolated arena: the world steps an agent of K robots or more on its own, as soon "
+        "as its act is in (default: the world server's, 32)",
+    )
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds")
     p.add_argument(
         "--observer-wait",
@@ -186,6 +194,8 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
         )
     if args.agents < 1 or swarm["robots_per_agent"] < 1:
         raise ConfigError("N and --robots-per-agent must be >= 1")
+    if args.own_shard_robots is not None and args.own_shard_robots < 1:
+        raise ConfigError(f"--own-shard-robots must be >= 1, got {args.own_shard_robots}")
     if swarm["fitness"] not in FITNESSES:
         raise ConfigError(f"unknown fitness {swarm['fitness']!r}")
     return cfg, swarm
@@ -282,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
         str(args.act_timeout),
         *zenoh_args("world", "router"),
         *(["--send-position"] if uses_position else []),
+        *(["--own-shard-robots", str(args.own_shard_robots)] if args.own_shard_robots else []),
     ]
     # the robots begin together, however long each agent takes to load; a restarted world
     # goes on with whoever is there

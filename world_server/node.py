@@ -4,15 +4,23 @@ Before the first tick the world waits for ``--start-robots`` robots (at most
 ``--start-timeout`` seconds), so agents started together begin together however long each
 takes to load; the launcher asks for all of them, and a restarted world waits for nobody.
 
-Loop of the ``lockstep`` clock (DESIGN.md section 5), per tick t:
+The ``lockstep`` clock (DESIGN.md section 5) steps `Shard`s: the whole arena when it is
+shared, each agent's robots in their own World when it is isolated. Per tick t of a shard:
 
 1. membership changes are applied: an agent's liveliness token adds its robots (at their
    start poses), its disappearance removes them;
-2. a batched `Sense` goes to every agent of the barrier;
-3. the world waits for every agent's `Act` of tick t, or ``--act-timeout`` (1 s): an agent that
-   misses it leaves the barrier (its robots stand still) until its late act arrives;
-4. the world steps; robots whose act was an evaluation's last step get their `TraceMessage`
-   published and, under protocol ``paper``, are put back at their start pose.
+2. a batched `Sense` of tick t goes to every agent of the shard in the barrier;
+3. the shard waits for each of those agents' `Act` of tick t, or ``--act-timeout`` (1 s): an
+   agent that misses it leaves the barrier (its robots stand still) and gets a probe once a
+   second, whose answer brings it back;
+4. once they are all in, and no shard in the barrier is still at an earlier tick, the shard
+   steps: robots whose act was an evaluation's last step get their `TraceMessage` published
+   and, under protocol ``paper``, are put back at their start pose. Its senses of t + 1 go
+   out at once.
+
+So every shard of the barrier is at the barrier's tick or one ahead, and in an isolated arena
+the world steps one agent's robots while the other agents are still computing their acts;
+each robot still gets exactly one act per step, in order, so runs are the same.
 
 The ``realtime`` clock ticks at ``--rate`` and applies each robot's latest command instead of
 waiting. Malformed or foreign messages are dropped, counted by kind and logged once per kind;
@@ -50,28 +58,43 @@ from swarm_protocol.messages import (
 )
 from swarm_protocol.pending import Pending
 from swarm_protocol.robot import RobotConfig
-from world_server.trace import VisitTracker
+from world_server.shard import Shard
 from world_server.world import World, WorldConfig
 
 log = logging.getLogger("world_server")
 # traces kept for an observer that is away (0.1-2 kB each): past this many unacknowledged
 # ones the oldest go, counted as drops of kind "trace-unacknowledged"
 PENDING_TRACES = 100_000
+# how often the lockstep clock looks at its timers (act timeouts, probes, status)
+HOUSEKEEPING_S = 0.02
+# In an isolated arena an agent of this many robots or more is stepped on its own (`Shard`), as
+# soon as its act is in, while the others compute. Stepping a World has a fixed cost, so agents
+# of a few robots are stepped together. Measured with bench --swarm on 2 cores: own shards for
+# 1-robot agents cost 35-50 % at 8 and 64 agents; for 2 agents of 64 robots they gain 15-25 %.
+OWN_SHARD_ROBOTS = 32
 
 
 @dataclass
 class Member:
-    """An agent in the run: its robots and their world indices."""
+    """An agent in the run: its robots, their shard and their slots in it."""
 
     agent_id: str
     robot_ids: tuple[int, ...]
+    shard: Shard
     index: np.ndarray
     publisher: zenoh.Publisher
     in_barrier: bool = True
     incarnation: int = 0
+    sent_tick: int = -1  # the tick of the last sense sent to it
+    deadline: float = math.inf  # when its act of `sent_tick` is overdue (lockstep)
     probed_at: float = 0.0
     probe_tick: int = -1
     finished: bool = False  # its robots did all their evaluations: no senses, no waiting
+
+    @property
+    def stepping(self) -> bool:
+        """In the lockstep barrier: its shard waits for its acts."""
+        return self.in_barrier and not self.finished
 
 
 class Drops:
@@ -107,15 +130,34 @@ class WorldNode:
         goal_radius_units: float = 20.0,
         start_robots: int = 0,
         start_timeout_s: float = 60.0,
+        own_shard_robots: int = OWN_SHARD_ROBOTS,
     ) -> None:
+        """`world`: the shared arena's World, or in an isolated arena the empty World whose
+        settings the shards' Worlds copy. In an isolated arena an agent of at least
+        `own_shard_robots` robots gets a shard of its own; smaller ones share one."""
         self.session, self.keys, self.world, self.run = session, keys, world, run
         self.start_robots, self.start_timeout_s = start_robots, start_timeout_s
         self.clock, self.rate_hz, self.act_timeout_s = clock, rate_hz, act_timeout_s
         self.send_position = send_position
         self.snapshot_every = snapshot_every
-        self.tracker = VisitTracker(world.arena, 0, goal_radius_units=goal_radius_units)
+        self.goal_radius_units = goal_radius_units
         self.members: dict[str, Member] = {}
-        self.robot_index: dict[int, int] = {}
+        self.robot_index: dict[int, int] = {}  # robot id -> its slot in its member's shard
+        # a shared arena is one shard for everyone; an isolated one has a shard per agent
+        self._shared = (
+            Shard(world, goal_radius_units=goal_radius_units) if world.mode == "shared" else None
+        )
+        self.own_shard_robots = own_shard_robots
+        self._pool: Shard | None = None  # an isolated arena's agents of fewer robots
+        self._shards: dict[int, Shard] = {}  # id(shard) -> shard, in the order they came
+        if self._shared is not None:
+            self._shards[id(self._shared)] = self._shared
+        # lockstep: the barrier tick is the lowest tick of the shards that wait for acts;
+        # every such shard is at it or one ahead (`_advance`)
+        self._ticks: dict[int, int] = {}  # id(shard) -> tick, for shards that wait for acts
+        self._dirty: dict[int, Shard] = {}  # shards an event may have made ready
+        self._barrier: int | None = None  # the barrier tick `_advance` last saw
+        self._housekeeping_at = 0.0
         self.drops = Drops()
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.tick = 0
@@ -127,17 +169,6 @@ class WorldNode:
         self._history: Pending[bytes] = Pending(PENDING_TRACES)
         self.stopping = False
         k = self.keys
-        self._trans = np.zeros(0)
-        self._rot = np.zeros(0)
-        self._readings = np.zeros((0, 8))
-        self._commands = np.zeros((0, 2))
-        self._stepped_xy = np.zeros((0, 2))
-        # per world slot: the robot there and what its agent's last act said
-        self._step_of = np.zeros(0, np.int64)
-        self._eval_of = np.zeros(0, np.int64)
-        self._done_of = np.zeros(0, bool)
-        self._barrier_of = np.zeros(0, bool)
-        self._robot_of = np.zeros(0, np.int64)
         self._token = session.liveliness().declare_token(k.world_alive)
         self._acts = session.declare_subscriber(k.all_acts, self._on_act)
         self._alive = session.liveliness().declare_subscriber(
@@ -157,6 +188,7 @@ class WorldNode:
         self._trace_pubs: dict[int, zenoh.Publisher] = {}
         self._ticks_at_status = 0
         self._tick_s: list[float] = []
+        self._tick_started = time.perf_counter()
         self._status_time = time.monotonic()
 
     # -- callbacks only enqueue -----------------------------------------------------------------
@@ -188,59 +220,68 @@ class WorldNode:
                 )
             )
             return
-        index = np.array([self.world.add_robot(start_slot=r) for r in robots], dtype=np.int64)
-        self._grow()
+        shard = self._shared
+        if shard is None and len(robots) < self.own_shard_robots:
+            if self._pool is None:
+                self._pool = Shard(self.world.sibling(), goal_radius_units=self.goal_radius_units)
+                self._shards[id(self._pool)] = self._pool
+            shard = self._pool
+        elif shard is None:
+            shard = Shard(self.world.sibling(), goal_radius_units=self.goal_radius_units)
+            self._shards[id(shard)] = shard
+        if not any(m.stepping for m in shard.members.values()):  # at the barrier's tick
+            barrier = self._barrier_tick()
+            shard.tick = max(shard.tick, self.tick if barrier is None else barrier)
+        index = shard.add(robots)
         for r, i in zip(robots, index, strict=True):
             self.robot_index[r] = int(i)
-            self.tracker.clear(int(i))
         pub = self.session.declare_publisher(
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
         self._joins += 1
-        self.members[agent_id] = Member(
-            agent_id, robots, index, pub, in_barrier=True, incarnation=self._epoch + self._joins
-        )
-        self._robot_of[index] = robots
-        self._step_of[index] = -1
-        self._eval_of[index] = 0
-        self._done_of[index] = False
-        self._barrier_of[index] = True
-        self._trans[index] = 0.0
-        self._rot[index] = 0.0
-        self._readings[index] = self.world.sense()[index]
-        self._stepped_xy[index] = self.world.xy[index]
+        member = Member(agent_id, robots, shard, index, pub, incarnation=self._epoch + self._joins)
+        self.members[agent_id] = member
+        shard.members[agent_id] = member
+        self._touch(shard)
         log.info("agent %s joined with robots %s", agent_id, list(robots))
 
     def _leave(self, agent_id: str) -> None:
         m = self.members.pop(agent_id, None)
         if m is None:
             return
-        for r, i in zip(m.robot_ids, m.index, strict=True):
-            self.world.remove_robot(int(i))
+        shard = m.shard
+        shard.remove(m.index)
+        for r in m.robot_ids:
             self.robot_index.pop(r, None)
-        self._robot_of[m.index] = -1
-        self._step_of[m.index] = -1
-        self._barrier_of[m.index] = False
+        del shard.members[agent_id]
+        shard.waiting.discard(agent_id)
+        if shard is not self._shared and shard is not self._pool:
+            del self._shards[id(shard)]
+        self._touch(shard)
         m.publisher.undeclare()
         log.info("agent %s left (robots %s)", agent_id, list(m.robot_ids))
 
-    def _grow(self) -> None:
-        n = self.world.capacity
-        if len(self._trans) < n:
-            extra = n - len(self._trans)
-            self._trans = np.concatenate([self._trans, np.zeros(extra)])
-            self._rot = np.concatenate([self._rot, np.zeros(extra)])
-            self._readings = np.vstack([self._readings, np.ones((extra, 8))])
-            self._stepped_xy = np.vstack([self._stepped_xy, np.zeros((extra, 2))])
-            self._commands = np.vstack([self._commands, np.zeros((extra, 2))])
-            self._step_of = np.concatenate([self._step_of, np.full(extra, -1)])
-            self._eval_of = np.concatenate([self._eval_of, np.zeros(extra, np.int64)])
-            self._done_of = np.concatenate([self._done_of, np.zeros(extra, bool)])
-            self._barrier_of = np.concatenate([self._barrier_of, np.zeros(extra, bool)])
-            self._robot_of = np.concatenate([self._robot_of, np.full(extra, -1)])
-            self.tracker.resize(n)
+    def _set_barrier(self, m: Member, inside: bool) -> None:
+        m.in_barrier = inside
+        m.shard.barrier_of[m.index] = inside
+        if not inside:
+            m.shard.waiting.discard(m.agent_id)
+        self._touch(m.shard)
 
-    def _handle(self, event: tuple, *, waiting: set[str] | None = None) -> None:
+    def _touch(self, shard: Shard) -> None:
+        """Its members or their barrier changed: recount it among the shards that wait for
+        acts, and look at it again."""
+        key = id(shard)
+        if key in self._shards and any(m.stepping for m in shard.members.values()):
+            self._ticks[key] = shard.tick
+        else:
+            self._ticks.pop(key, None)
+        self._dirty[key] = shard
+
+    def _barrier_tick(self) -> int | None:
+        return min(self._ticks.values()) if self._ticks else None
+
+    def _handle(self, event: tuple) -> None:
         kind = event[0]
         if kind == "observer":  # a (re)started observer: send it the unacknowledged traces
             for robot_id, _, payload in self._history:
@@ -265,12 +306,10 @@ class WorldNode:
                     self.drops.add(err)
                     return
                 self._leave(agent_id)
-                if waiting is not None:
-                    waiting.discard(agent_id)
         elif kind == "act":
-            self._on_act_payload(event[1], event[2], waiting)
+            self._on_act_payload(event[1], event[2])
 
-    def _on_act_payload(self, key: str, payload: bytes, waiting: set[str] | None) -> None:
+    def _on_act_payload(self, key: str, payload: bytes) -> None:
         try:
             agent_id = self.keys.agent_of(key, "act")
             member = self.members.get(agent_id)
@@ -281,37 +320,146 @@ class WorldNode:
             self.drops.add(err)
             return
         assert isinstance(act, Act)
-        if self.clock == "lockstep" and act.tick != self.tick:
+        shard = member.shard
+        if self.clock == "lockstep" and (act.tick != member.sent_tick or not member.in_barrier):
             if not member.in_barrier and act.tick == member.probe_tick:
-                member.in_barrier = True  # it answered the probe: back at the next tick
-                self._barrier_of[member.index] = True
-                log.info("agent %s is back in the barrier", agent_id)
+                self._rejoin(member)
             elif not member.in_barrier:
                 pass  # an older answer of a slow agent: wait for the probe's
             else:
                 self.drops.add(
                     MessageError(
-                        "stale-act", f"act of tick {act.tick} from {agent_id} at tick {self.tick}"
+                        "stale-act",
+                        f"act of tick {act.tick} from {agent_id} at tick {member.sent_tick}",
                     )
                 )
             return
-        self._commands[member.index] = act.commands
-        self._step_of[member.index] = act.step
-        self._eval_of[member.index] = act.evaluation
-        self._done_of[member.index] = act.done
+        shard.commands[member.index] = act.commands
+        shard.step_of[member.index] = act.step
+        shard.eval_of[member.index] = act.evaluation
+        shard.done_of[member.index] = act.done
+        shard.waiting.discard(agent_id)
+        member.deadline = math.inf
         if act.done.all() and not member.finished:
             # the agent now only waits for the observer: waiting for its acts would stall
             # every other robot for the act timeout
-            member.finished, member.in_barrier = True, False
-            self._barrier_of[member.index] = False
+            member.finished = True
+            self._set_barrier(member, False)
             log.info("agent %s finished: out of the barrier", agent_id)
-        if waiting is not None:
-            waiting.discard(agent_id)
+        self._dirty[id(shard)] = shard
+
+    def _rejoin(self, m: Member) -> None:
+        """A member out of the barrier answered its probe: it is back from the next tick of
+        its shard (whose commands of the probe's tick were zero: its robots stood still)."""
+        shard = m.shard
+        if not any(o.stepping for o in shard.members.values()):
+            # its shard stood still meanwhile: go on at the barrier's tick (or the next one)
+            barrier = self._barrier_tick()
+            shard.tick = max(shard.tick + 1, barrier if barrier is not None else 0)
+        self._set_barrier(m, True)
+        log.info("agent %s is back in the barrier", m.agent_id)
 
     # -- the clock -----------------------------------------------------------------------------
     def serve(self) -> None:
         self._wait_for_start()
         self._wait_for_members()
+        if self.clock == "lockstep":
+            self._serve_lockstep()
+        else:
+            self._serve_realtime()
+
+    def _serve_lockstep(self) -> None:
+        """Event by event: a shard steps once every agent of its tick answered and no shard
+        that waits for acts is behind it; its senses for the next tick go out at once. In an
+        isolated arena, so, the world steps one agent's robots while the others compute."""
+        while not self.stopping:
+            self._drain()
+            if not self.members:
+                self._wait_for_members()
+                continue
+            self._advance()
+            now = time.monotonic()
+            if now >= self._housekeeping_at:  # timers, a few times per act timeout
+                self._housekeeping_at = now + HOUSEKEEPING_S
+                self._expire(now)
+                self._probe(now)
+                self._advance()
+                self._publish_status()
+            wait = max(self._housekeeping_at - time.monotonic(), 0.0)
+            try:
+                event = self.events.get(timeout=wait)
+            except queue.Empty:
+                continue
+            self._handle(event)
+
+    def _advance(self) -> None:
+        """Step every shard that can, each followed at once by its senses for the next tick,
+        until none can."""
+        while True:
+            barrier = self._barrier_tick()
+            if barrier != self._barrier:
+                if barrier is not None and self._barrier is not None and barrier > self._barrier:
+                    self._ticked(barrier - 1)  # the last shard of that tick stepped, or left
+                self._barrier = barrier
+                self._dirty.update(self._shards)  # every shard may be ready now
+            if not self._dirty:
+                return
+            _, shard = self._dirty.popitem()
+            if id(shard) not in self._shards:
+                continue
+            self._send_due(shard)
+            if shard.waiting or id(shard) not in self._ticks or shard.tick != barrier:
+                continue
+            self._step_shard(shard)
+            self._ticks[id(shard)] = shard.tick
+            self._send_due(shard)  # before any other shard steps: its agents compute meanwhile
+
+    def _send_due(self, shard: Shard) -> None:
+        """A sense of the shard's tick to every member of the barrier that has none yet."""
+        now = time.monotonic()
+        for m in shard.members.values():
+            if m.stepping and m.sent_tick != shard.tick:
+                self._send(m, shard.tick)
+                shard.waiting.add(m.agent_id)
+                m.deadline = now + self.act_timeout_s
+
+    def _probe(self, now: float) -> None:
+        """One probe a second to each member out of the barrier: its answer brings it back
+        (more could fill a frozen agent's queue and block us). A probe's tick is one no
+        earlier sense to that member had, so a late act is not taken for its answer: a
+        shard nobody steps moves on by one tick first (its robots stand still)."""
+        for m in self.members.values():
+            if m.in_barrier or m.finished or now - m.probed_at < 1.0:
+                continue
+            shard = m.shard
+            if shard.tick <= m.sent_tick:
+                if id(shard) in self._ticks:
+                    continue  # its shard steps: probe at its next tick
+                shard.tick = m.sent_tick + 1
+            m.probed_at, m.probe_tick = now, shard.tick
+            self._send(m, shard.tick)
+
+    def _expire(self, now: float) -> None:
+        for m in list(self.members.values()):
+            if m.stepping and m.agent_id in m.shard.waiting and now >= m.deadline:
+                self._set_barrier(m, False)
+                log.warning(
+                    "agent %s missed tick %d: out of the barrier until it answers",
+                    m.agent_id,
+                    m.sent_tick,
+                )
+
+    def _ticked(self, tick: int) -> None:
+        """Every shard that waits for acts has stepped `tick`."""
+        self.tick = max(self.tick, tick + 1)
+        now = time.perf_counter()
+        self._tick_s.append(now - self._tick_started)
+        self._tick_started = now
+        if self.snapshot_every and tick % self.snapshot_every == 0:
+            self._publish_snapshot(tick)
+
+    def _serve_realtime(self) -> None:
+        """At ``rate_hz``, every robot steps with its agent's latest command."""
         period = 1.0 / self.rate_hz
         next_tick = time.monotonic()
         while not self.stopping:
@@ -319,19 +467,20 @@ class WorldNode:
             if not self.members:
                 self._wait_for_members()
                 continue
-            started = time.perf_counter()
-            self._send_senses()
-            if self.clock == "lockstep":
-                self._collect_acts()
-            else:
-                next_tick += period
-                while (remaining := next_tick - time.monotonic()) > 0 and not self.stopping:
-                    try:
-                        self._handle(self.events.get(timeout=remaining))
-                    except queue.Empty:
-                        break
-            self._step()
-            self._tick_s.append(time.perf_counter() - started)
+            for m in self.members.values():
+                if not m.finished:
+                    self._send(m, self.tick)
+            next_tick += period
+            while (remaining := next_tick - time.monotonic()) > 0 and not self.stopping:
+                try:
+                    self._handle(self.events.get(timeout=remaining))
+                except queue.Empty:
+                    break
+            for shard in self._shards.values():
+                shard.tick = self.tick
+                self._step_shard(shard)
+            self._dirty.clear()
+            self._ticked(self.tick)
             self._publish_status()
 
     def _wait_for_start(self) -> None:
@@ -376,80 +525,35 @@ class WorldNode:
             except queue.Empty:
                 return
 
-    def _send_senses(self) -> None:
-        now = time.monotonic()
-        for m in self.members.values():
-            if m.finished:
-                continue
-            if self.clock == "lockstep" and not m.in_barrier:
-                if now - m.probed_at < 1.0:
-                    continue
-                m.probed_at, m.probe_tick = now, self.tick  # one probe a second: its answer
-                # brings the agent back; more could fill a frozen agent's queue and block us
-            # where the robot ended the last step, before any reset: a novelty robot's end point
-            xy = self._stepped_xy[m.index] if self.send_position else None
-            sense = Sense(
-                self.tick,
-                m.robot_ids,
-                self._readings[m.index],
-                self._trans[m.index],
-                self._rot[m.index],
-                xy,
-                m.incarnation,
-            )
-            m.publisher.put(codec.encode(sense))
-
-    def _collect_acts(self) -> None:
-        waiting = {a for a, m in self.members.items() if m.in_barrier}
-        self._commands[:] = 0.0
-        deadline = time.monotonic() + self.act_timeout_s
-        while waiting and not self.stopping:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                for agent_id in waiting:
-                    member = self.members.get(agent_id)
-                    if member is not None:
-                        member.in_barrier = False
-                        self._barrier_of[member.index] = False
-                        log.warning(
-                            "agent %s missed tick %d: out of the barrier until it answers",
-                            agent_id,
-                            self.tick,
-                        )
-                return
-            try:
-                self._handle(self.events.get(timeout=remaining), waiting=waiting)
-            except queue.Empty:
-                continue
-
-    def _step(self) -> None:
-        if self.world.capacity == 0 or not self.world.active.any():
-            self.tick += 1
-            return
-        res = self.world.step(self._commands)
-        full = self.world.active.all()  # else removed robots' rows are NaN
-        xy, trans, rot = (
-            (res.xy, res.translation_units, res.rotation_deg)
-            if full
-            else (
-                np.nan_to_num(res.xy),
-                np.nan_to_num(res.translation_units),
-                np.nan_to_num(res.rotation_deg),
-            )
+    def _send(self, m: Member, tick: int) -> None:
+        shard, index = m.shard, m.index
+        # where the robot ended the last step, before any reset: a novelty robot's end point
+        xy = shard.stepped_xy[index] if self.send_position else None
+        sense = Sense(
+            tick,
+            m.robot_ids,
+            shard.readings[index],
+            shard.trans[index],
+            shard.rot[index],
+            xy,
+            m.incarnation,
         )
-        self.tracker.record(xy, trans)
-        readings = res.readings
-        # every robot whose act was its evaluation's last step, in one pass over the slots
-        ends = np.flatnonzero(
-            (self._step_of == self.run.steps - 1) & ~self._done_of & self._barrier_of
+        m.sent_tick = tick
+        m.publisher.put(codec.encode(sense))
+
+    def _step_shard(self, shard: Shard) -> None:
+        keep = bool(self.snapshot_every) and shard.tick % self.snapshot_every == 0
+        ended = shard.step(
+            steps=self.run.steps, reset_ends=self.run.protocol == "paper", keep_poses=keep
         )
-        for i in ends:
-            robot_id = int(self._robot_of[i])
-            trace = self.tracker.finish(int(i), res.xy[i], res.heading_rad[i])
+        if self.clock == "lockstep":
+            shard.commands[:] = 0.0  # robots of agents out of the barrier stand still
+        for e in ended:
+            trace = e.trace
             msg = TraceMessage(
-                robot_id,
-                int(self._eval_of[i]),
-                self.tick,
+                e.robot_id,
+                e.evaluation,
+                e.tick,
                 trace.fine_cells,
                 trace.end_xy,
                 trace.end_heading_rad,
@@ -458,8 +562,8 @@ class WorldNode:
                 trace.path_units,
             )
             payload = codec.encode(msg)
-            self._trace_pub(robot_id).put(payload)
-            if not self._history.add(robot_id, int(self._eval_of[i]), payload):
+            self._trace_pub(e.robot_id).put(payload)
+            if not self._history.add(e.robot_id, e.evaluation, payload):
                 self.drops.add(
                     MessageError(
                         "trace-unacknowledged",
@@ -467,16 +571,6 @@ class WorldNode:
                         "traces; the oldest are no longer kept for it",
                     )
                 )
-        self._step_of[ends] = -1  # handled: a stalled agent's old act must not end it twice
-        if len(ends) and self.run.protocol == "paper":
-            self.world.reset(ends)
-            readings = self.world.sense()
-        self._readings = readings if full else np.where(np.isnan(readings), 1.0, readings)
-        self._trans, self._rot = trans, rot
-        self._stepped_xy = xy
-        if self.snapshot_every and self.tick % self.snapshot_every == 0:
-            self._publish_snapshot()
-        self.tick += 1
 
     def _trace_pub(self, robot_id: int) -> zenoh.Publisher:
         pub = self._trace_pubs.get(robot_id)
@@ -485,12 +579,24 @@ class WorldNode:
             self._trace_pubs[robot_id] = pub
         return pub
 
-    def _publish_snapshot(self) -> None:
-        ids = tuple(sorted(self.robot_index))
-        if not ids:
+    def _publish_snapshot(self, tick: int) -> None:
+        """Every robot's pose after the step of `tick` (shards ahead kept theirs)."""
+        if not self.members:
             return
-        idx = np.array([self.robot_index[r] for r in ids])
-        snap = WorldSnapshot(self.tick, ids, self.world.xy[idx], self.world.heading_rad[idx])
+        ids, xy, heading = [], [], []
+        for shard in self._shards.values():
+            at_xy, at_heading = shard.poses_at(tick)
+            for m in shard.members.values():
+                ids.extend(m.robot_ids)
+                xy.append(at_xy[m.index])
+                heading.append(at_heading[m.index])
+        order = np.argsort(ids, kind="stable")
+        snap = WorldSnapshot(
+            tick,
+            tuple(int(ids[i]) for i in order),
+            np.concatenate(xy)[order],
+            np.concatenate(heading)[order],
+        )
         self._snapshot_pub.put(codec.encode(snap))
 
     def _publish_status(self, force: bool = False) -> None:
@@ -541,7 +647,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--start-timeout", type=float, default=60.0, help="longest wait for --start-robots, s"
     )
+    p.add_argument(
+        "--own-shard-robots",
+        type=int,
+        default=OWN_SHARD_ROBOTS,
+        help="isolated arena: an agent of this many robots or more is stepped on its own, "
+        "as soon as its act is in (default %(default)s)",
+    )
     args = p.parse_args(argv)
+    if args.own_shard_robots < 1:
+        p.error(f"--own-shard-robots must be >= 1, got {args.own_shard_robots}")
     znode.setup_logging(args.log_level, "world")
     try:
         cfg = load_sections(
@@ -580,6 +695,7 @@ def main(argv: list[str] | None = None) -> int:
             goal_radius_units=goal_radius,
             start_robots=args.start_robots,
             start_timeout_s=args.start_timeout,
+            own_shard_robots=args.own_shard_robots,
         )
 
         def stop(signum: int, frame: object) -> None:

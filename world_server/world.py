@@ -99,6 +99,16 @@ class World:
             physics=config.physics,
         )
 
+    def sibling(self) -> World:
+        """An empty World of the same arena and settings (the arena is shared, not reloaded)."""
+        return World(
+            self.arena,
+            mode=self.mode,
+            robot=self.robot,
+            sensors=self.sensor_config,
+            physics=self.physics.config,
+        )
+
     # -- membership ----------------------------------------------------------------------
     @property
     def capacity(self) -> int:

@@ -150,6 +150,45 @@ def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
         ]
 
 
+def test_an_isolated_swarm_stepped_agent_by_agent_equals_runs_0_and_1_of_replicate(tmp_path):
+    """Own shards: each agent's robots step as soon as its act is in, up to a tick ahead."""
+    budget = ["--evaluations", "4", "--steps", "150", "--seed", "5"]
+    got, expected = _swarm_and_replicate(
+        tmp_path, "discovery", budget, 2, "--own-shard-robots", "1"
+    )
+    fields = ("fitness", "sigma", "sms_count", "end_x", "end_y")
+    for k in (0, 1):
+        assert [tuple(r[f] for f in fields) for r in got[k]] == [
+            tuple(r[f] for f in fields) for r in expected[k]
+        ]
+    assert "missed tick" not in (tmp_path / "swarm/logs/world.log").read_text()
+
+
+@pytest.mark.parametrize("mode", ["shared", "isolated"])
+def test_a_frozen_agent_is_left_out_then_taken_back_and_nothing_is_lost(launched, mode):
+    """Frozen for longer than the act timeout but less than its liveliness lease (1 s): the
+    world leaves it out of the barrier, its probe's answer brings it back."""
+    start, out = launched
+    own = ["--own-shard-robots", "1"] if mode == "isolated" else []
+    proc = start(
+        3, "--evaluations", "4", "--steps", "300", "--mode", mode, "--act-timeout", "0.25", *own
+    )
+    wait_for(lambda: len(rows(out)) >= 1, 120, "a first evaluation")
+    victim = children(out)["agent-1"]
+    os.kill(victim, signal.SIGSTOP)
+    time.sleep(0.7)
+    os.kill(victim, signal.SIGCONT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    world = (out / "logs/world.log").read_text()
+    assert "agent agent-1 missed tick" in world
+    assert "agent agent-1 is back in the barrier" in world
+    until_done = world[: world.index("agent agent-1 finished")]
+    assert "agent agent-1 left" not in until_done  # it stayed a member: its lease held
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(3) for e in range(4)]
+
+
 def _status_ticks(endpoint, run_id, stop):
     """Collect (time, tick) of the world's status messages, from a client of our own."""
     from swarm_protocol import codec

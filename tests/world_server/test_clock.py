@@ -1,0 +1,182 @@
+"""The world server's lockstep clock, driven event by event without agent processes.
+
+A real WorldNode on a loopback zenoh router; agents are played by the test: their liveliness
+and acts are handed to the node as the events its callbacks would enqueue, and the senses it
+publishes are caught on the members' publishers.
+"""
+
+import socket
+
+import numpy as np
+import pytest
+import zenoh
+
+from swarm_protocol import codec
+from swarm_protocol import node as znode
+from swarm_protocol.config import RunConfig
+from swarm_protocol.keys import Keys
+from swarm_protocol.messages import Act
+from world_server.node import WorldNode
+from world_server.world import World
+
+STEPS = 50
+
+
+class Caught:
+    """Stands in for a member's sense publisher: every (agent, tick) sent, in order."""
+
+    def __init__(self, agent_id: str, log: list) -> None:
+        self.agent_id, self.log = agent_id, log
+
+    def put(self, payload: bytes) -> None:
+        self.log.append((self.agent_id, codec.decode(payload, "sense").tick))
+
+    def undeclare(self) -> None:
+        pass
+
+
+@pytest.fixture
+def session():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sess = znode.open_session(znode.SessionOptions("router", listen=(f"tcp/127.0.0.1:{port}",)))
+    yield sess
+    sess.close()
+
+
+def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0):
+    keys = Keys("clock")
+    node = WorldNode(
+        session,
+        keys,
+        World("hard", mode=mode),
+        RunConfig(evaluations=3, steps=STEPS, protocol="paper"),
+        act_timeout_s=act_timeout_s,
+        snapshot_every=0,
+        own_shard_robots=own_shard_robots,
+    )
+    sent: list[tuple[str, int]] = []
+    for agent_id, robots in agents.items():
+        node._handle(("alive", zenoh.SampleKind.PUT, keys.agent_alive(agent_id, robots)))
+        node.members[agent_id].publisher = Caught(agent_id, sent)
+    return node, keys, sent
+
+
+def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0):
+    robots = node.members[agent_id].robot_ids
+    k = len(robots)
+    payload = codec.encode(
+        Act(
+            tick,
+            robots,
+            np.tile(np.asarray(command, float), (k, 1)),
+            np.zeros(k, np.int64),
+            np.full(k, step, np.int64),
+            np.zeros(k, bool),
+        )
+    )
+    node._handle(("act", keys.act(agent_id), payload))
+    node._advance()
+
+
+def test_isolated_agents_step_on_their_own_at_most_one_tick_ahead(session):
+    node, keys, sent = make_node(session, "isolated", {"a": (0, 1), "b": (2, 3)})
+    node._advance()
+    assert sorted(sent) == [("a", 0), ("b", 0)]
+    sent.clear()
+    act(node, keys, "a", 0)
+    assert sent == [("a", 1)]  # a's robots stepped while b still computes
+    assert node.tick == 0
+    act(node, keys, "a", 1)
+    assert sent == [("a", 1)]  # a is a tick ahead of b: it waits
+    act(node, keys, "b", 0)
+    # b steps, the barrier reaches tick 1, and a (whose act of tick 1 is in) steps at once
+    assert sent == [("a", 1), ("b", 1), ("a", 2)]
+    assert node.tick == 1
+    shard_a, shard_b = node.members["a"].shard, node.members["b"].shard
+    assert shard_a is not shard_b and (shard_a.tick, shard_b.tick) == (2, 1)
+    # every robot moved once per step it was stepped, and only then
+    assert np.allclose(shard_b.trans[node.members["b"].index], 1.0)
+
+
+def test_a_shared_arena_waits_for_every_agent(session):
+    node, keys, sent = make_node(session, "shared", {"a": (0,), "b": (1,)})
+    node._advance()
+    sent.clear()
+    act(node, keys, "a", 0)
+    assert sent == []
+    act(node, keys, "b", 0)
+    assert sorted(sent) == [("a", 1), ("b", 1)]
+    assert node.tick == 1 and node.members["a"].shard is node.members["b"].shard
+
+
+def test_small_agents_of_an_isolated_arena_share_a_shard(session):
+    node, keys, sent = make_node(
+        session, "isolated", {"a": (0,), "b": (1,), "c": (2, 3, 4)}, own_shard_robots=3
+    )
+    a, b, c = (node.members[x] for x in "abc")
+    assert a.shard is b.shard and c.shard is not a.shard
+    node._advance()
+    sent.clear()
+    act(node, keys, "a", 0)
+    act(node, keys, "c", 0)
+    assert sent == [("c", 1)]
+    act(node, keys, "b", 0)
+    assert sorted(sent[1:]) == [("a", 1), ("b", 1)]
+
+
+def test_an_agent_that_misses_its_act_is_left_out_probed_and_taken_back(session):
+    node, keys, sent = make_node(session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5)
+    node._advance()
+    act(node, keys, "b", 0)
+    sent.clear()
+    a, b = node.members["a"], node.members["b"]
+    assert b.deadline > a.deadline  # b's sense of tick 1 went out after a's of tick 0
+    node._expire((a.deadline + b.deadline) / 2)
+    assert not a.in_barrier and b.in_barrier
+    node._advance()  # the barrier is b's alone now
+    assert node.tick == 1
+    node._probe(b.deadline - 1e-9)
+    probe = [t for who, t in sent if who == "a"]
+    assert probe and probe[0] > 0  # never the tick a missed: its late act is not the answer
+    act(node, keys, "a", 0)
+    assert not a.in_barrier
+    before = list(sent)
+    act(node, keys, "a", probe[0])
+    assert a.in_barrier
+    new = [t for who, t in sent[len(before) :] if who == "a"]
+    assert new and new[0] > probe[0] and new[0] >= node._barrier_tick()
+    assert node.drops.counts == {}
+
+
+def test_an_agent_that_leaves_releases_the_barrier(session):
+    node, keys, sent = make_node(session, "isolated", {"a": (0,), "b": (1,)})
+    node._advance()
+    act(node, keys, "a", 0)
+    act(node, keys, "a", 1)
+    sent.clear()
+    node._handle(("alive", zenoh.SampleKind.DELETE, keys.agent_alive("b", (1,))))
+    node._advance()
+    assert sent == [("a", 2)] and node.tick == 2  # a stepped ticks 0 and 1
+
+
+def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(session):
+    node, keys, _ = make_node(session, "isolated", {"a": (0,), "b": (1,)})
+    traced = []
+
+    class Pub:
+        def put(self, payload):
+            traced.append(codec.decode(payload, "trace"))
+
+    node._trace_pub = lambda rid: Pub()
+    node._advance()
+    for t in range(STEPS):
+        act(node, keys, "a", t, step=t)
+        assert len(traced) == (t == STEPS - 1)  # a's evaluation ends before b steps
+        act(node, keys, "b", t, step=t)
+    got = sorted((tr.robot_id, tr.evaluation, tr.tick) for tr in traced)
+    assert got == [(0, 0, STEPS - 1), (1, 0, STEPS - 1)]
+    start = node.world.arena.start_xy
+    for m in node.members.values():  # protocol paper: back at the start for the next one
+        assert np.allclose(m.shard.world.xy[m.index], start)
