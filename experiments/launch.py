@@ -441,6 +441,14 @@ def supervise(
         all_joined = False
         agents_done_at = None
         status = None
+
+        def show_status() -> None:
+            if status is not None:
+                done = sum(a.finished for a in agents)
+                bar.status(
+                    status.tick, len(status.robot_ids), status.ticks_per_s, done, len(agents)
+                )
+
         while not stop_requested["flag"]:
             while True:
                 try:
@@ -507,12 +515,9 @@ def supervise(
                         except subprocess.TimeoutExpired:
                             continue
                     a.finished = a.finished or a.proc.returncode == 0
+                show_status()  # the closing line counts the agents that just left
                 return observer.proc.returncode == 0 and all(a.finished for a in agents)
-            if status is not None:
-                done = sum(a.finished for a in agents)
-                bar.status(
-                    status.tick, len(status.robot_ids), status.ticks_per_s, done, len(agents)
-                )
+            show_status()
             time.sleep(0.1)
         return False
     finally:

@@ -43,6 +43,8 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert proc.stdout.strip() == str(out)
         assert "rerun" in proc.stderr and "complete" in proc.stderr
         assert re.search(r"tick \d+: \d+ robots, .*, 6/6 evaluations written", proc.stderr)
+        # the closing line counts the agents that left once their reports were written
+        assert "3/3 agents done, 6/6 evaluations written" in proc.stderr
         world_log = (out / "logs/world.log").read_text()
         # the clock starts once all three robots are in, however long each agent took to load
         assert "3 robots joined: the clock starts" in world_log
