@@ -346,7 +346,8 @@ class WorldNode:
             member.finished = True
             self._set_barrier(member, False)
             log.info("agent %s finished: out of the barrier", agent_id)
-        self._dirty[id(shard)] = shard
+        if not shard.waiting:  # the shard's last act of its tick: it may step now
+            self._dirty[id(shard)] = shard
 
     def _rejoin(self, m: Member) -> None:
         """A member out of the barrier answered its probe: it is back from the next tick of
