@@ -69,8 +69,9 @@ PENDING_TRACES = 100_000
 HOUSEKEEPING_S = 0.02
 # In an isolated arena an agent of this many robots or more is stepped on its own (`Shard`), as
 # soon as its act is in, while the others compute. Stepping a World has a fixed cost, so agents
-# of a few robots are stepped together. Measured with bench --swarm on 2 cores: own shards for
-# 1-robot agents cost 35-50 % at 8 and 64 agents; for 2 agents of 64 robots they gain 15-25 %.
+# of a few robots are stepped together. Measured on 2 cores (docs/results/benchmarks.md): own
+# shards cost 33-50 % for 8 and 64 one-robot agents and 20-30 % for 8 agents of 16 robots, were
+# even for 4 agents of 32, and gained about 10 % for 2 agents of 64 (single runs spread wider).
 OWN_SHARD_ROBOTS = 32
 
 
