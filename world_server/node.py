@@ -544,10 +544,7 @@ class WorldNode:
         m.publisher.put(codec.encode(sense))
 
     def _step_shard(self, shard: Shard) -> None:
-        keep = bool(self.snapshot_every) and shard.tick % self.snapshot_every == 0
-        ended = shard.step(
-            steps=self.run.steps, reset_ends=self.run.protocol == "paper", keep_poses=keep
-        )
+        ended = shard.step(steps=self.run.steps, reset_ends=self.run.protocol == "paper")
         if self.clock == "lockstep":
             shard.commands[:] = 0.0  # robots of agents out of the barrier stand still
         for e in ended:
@@ -582,16 +579,17 @@ class WorldNode:
         return pub
 
     def _publish_snapshot(self, tick: int) -> None:
-        """Every robot's pose after the step of `tick` (shards ahead kept theirs)."""
+        """Every robot's pose after the step of `tick`. Called as the barrier passes `tick`,
+        before any shard steps further: every shard's last step is `tick` (or, for one nobody
+        steps, its robots stood still since)."""
         if not self.members:
             return
         ids, xy, heading = [], [], []
         for shard in self._shards.values():
-            at_xy, at_heading = shard.poses_at(tick)
             for m in shard.members.values():
                 ids.extend(m.robot_ids)
-                xy.append(at_xy[m.index])
-                heading.append(at_heading[m.index])
+                xy.append(shard.world.xy[m.index])
+                heading.append(shard.world.heading_rad[m.index])
         order = np.argsort(ids, kind="stable")
         snap = WorldSnapshot(
             tick,

@@ -1,15 +1,14 @@
 """A shard: robots the world server steps together, with what it keeps per world slot.
 
-In a shared arena every robot is in one shard. In an isolated arena each agent's robots are a
-shard of their own, with their own `World`: an isolated robot's trajectory is bit-for-bit the
-same whichever World it is in and whatever else is in it (see `physics`), so the lockstep
-clock can step one agent's robots as soon as that agent's act is in, while the others are
-still computing theirs (`node`). No zenoh here.
+In a shared arena every robot is in one shard. In an isolated arena an agent of many robots
+has a shard of its own, with its own `World` (smaller agents share one): an isolated robot's
+trajectory is bit-for-bit the same whichever World it is in and whatever else is in it (see
+`physics`), so the lockstep clock can step one agent's robots as soon as that agent's act is
+in, while the others are still computing theirs (`node`). No zenoh here.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,8 +50,6 @@ class Shard:
         self.done_of = np.zeros(0, bool)
         self.barrier_of = np.zeros(0, bool)
         self.robot_of = np.zeros(0, np.int64)  # per slot: the robot there, -1 if none
-        # poses after the last two steps whose tick was asked for (`keep_poses`), by tick
-        self._poses: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=2)
 
     # -- robots ----------------------------------------------------------------------------
     def add(self, robot_ids: tuple[int, ...]) -> np.ndarray:
@@ -97,11 +94,10 @@ class Shard:
         self.tracker.resize(n)
 
     # -- stepping --------------------------------------------------------------------------
-    def step(self, *, steps: int, reset_ends: bool, keep_poses: bool = False) -> list[Ended]:
+    def step(self, *, steps: int, reset_ends: bool) -> list[Ended]:
         """Step every robot with its command; returns the evaluations that ended (an act that
         was its evaluation's last step), whose robots are put back at their start pose if
-        `reset_ends`. ``tick`` goes up by one. `keep_poses`: remember the poses after this
-        step for `poses_at`."""
+        `reset_ends`. ``tick`` goes up by one."""
         tick = self.tick
         self.tick += 1
         world = self.world
@@ -138,14 +134,4 @@ class Shard:
         self.readings = readings if full else np.where(np.isnan(readings), 1.0, readings)
         self.trans, self.rot = trans, rot
         self.stepped_xy = xy
-        if keep_poses:  # World replaces (never writes into) its pose arrays: references do
-            self._poses.append((tick, world.xy, world.heading_rad))
         return ended
-
-    def poses_at(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        """Positions and headings per slot after the step of `tick` if it was kept, else now
-        (robots that did not step since stood still)."""
-        for t, xy, heading in self._poses:
-            if t == tick:
-                return xy, heading
-        return self.world.xy, self.world.heading_rad

@@ -45,7 +45,7 @@ def session():
     sess.close()
 
 
-def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0):
+def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0, snapshot_every=0):
     keys = Keys("clock")
     node = WorldNode(
         session,
@@ -53,7 +53,7 @@ def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0):
         World("hard", mode=mode),
         RunConfig(evaluations=3, steps=STEPS, protocol="paper"),
         act_timeout_s=act_timeout_s,
-        snapshot_every=0,
+        snapshot_every=snapshot_every,
         own_shard_robots=own_shard_robots,
     )
     sent: list[tuple[str, int]] = []
@@ -180,3 +180,37 @@ def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(session):
     start = node.world.arena.start_xy
     for m in node.members.values():  # protocol paper: back at the start for the next one
         assert np.allclose(m.shard.world.xy[m.index], start)
+
+
+def test_snapshots_hold_every_robot_after_the_same_tick_though_shards_run_ahead(session):
+    node, keys, _ = make_node(session, "isolated", {"a": (0,), "b": (1,)}, snapshot_every=1)
+    after: dict[tuple[int, int], np.ndarray] = {}  # (robot, tick) -> position after that step
+    for m in node.members.values():
+        shard, original = m.shard, m.shard.step
+
+        def step(*, _shard=shard, _original=original, _rid=m.robot_ids[0], _i=m.index, **kw):
+            tick = _shard.tick
+            ended = _original(**kw)
+            after[(_rid, tick)] = _shard.world.xy[_i][0].copy()
+            return ended
+
+        shard.step = step
+    snaps = []
+
+    class Pub:
+        def put(self, payload):
+            snaps.append(codec.decode(payload, "snapshot"))
+
+    node._snapshot_pub = Pub()
+    node._advance()
+    turn = [0.0, 5.0, -5.0, 10.0, 0.0, -10.0]
+    act(node, keys, "a", 0, command=(2.0, turn[0]))
+    for t in range(5):  # a's act of t + 1 is in when b's of t comes: a steps right after b
+        act(node, keys, "a", t + 1, command=(2.0, turn[t + 1]))
+        act(node, keys, "b", t, command=(1.0, -turn[t]))
+        assert node.members["a"].shard.tick == t + 2
+    assert [s.tick for s in snaps] == list(range(5))
+    for s in snaps:
+        assert s.robot_ids == (0, 1)
+        for row, rid in enumerate(s.robot_ids):
+            assert np.array_equal(s.xy[row], after[(rid, s.tick)])
