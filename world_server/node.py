@@ -143,7 +143,7 @@ class WorldNode:
         self.snapshot_every = snapshot_every
         self.goal_radius_units = goal_radius_units
         self.members: dict[str, Member] = {}
-        self.robot_index: dict[int, int] = {}  # robot id -> its slot in its member's shard
+        self._robots: set[int] = set()  # the ids of every member's robots
         # a shared arena is one shard for everyone; an isolated one has a shard per agent
         self._shared = (
             Shard(world, goal_radius_units=goal_radius_units) if world.mode == "shared" else None
@@ -153,9 +153,9 @@ class WorldNode:
         self._shards: dict[int, Shard] = {}  # id(shard) -> shard, in the order they came
         if self._shared is not None:
             self._shards[id(self._shared)] = self._shared
-        # lockstep: the barrier tick is the lowest tick of the shards that wait for acts;
-        # every such shard is at it or one ahead (`_advance`)
-        self._ticks: dict[int, int] = {}  # id(shard) -> tick, for shards that wait for acts
+        # lockstep: the barrier tick is the lowest tick of the shards that wait for acts (those
+        # with a member in the barrier); every such shard is at it or one ahead (`_advance`)
+        self._stepping: dict[int, Shard] = {}  # id(shard) -> shard, for those that wait for acts
         self._dirty: dict[int, Shard] = {}  # shards an event may have made ready
         self._barrier: int | None = None  # the barrier tick `_advance` last saw
         self._housekeeping_at = 0.0
@@ -212,7 +212,7 @@ class WorldNode:
             return
         if agent_id in self.members:
             self._leave(agent_id)  # a restarted agent: place its robots again
-        taken = [r for r in robots if r in self.robot_index]
+        taken = [r for r in robots if r in self._robots]
         if taken:
             self.drops.add(
                 MessageError(
@@ -224,18 +224,15 @@ class WorldNode:
         shard = self._shared
         if shard is None and len(robots) < self.own_shard_robots:
             if self._pool is None:
-                self._pool = Shard(self.world.sibling(), goal_radius_units=self.goal_radius_units)
-                self._shards[id(self._pool)] = self._pool
+                self._pool = self._new_shard()
             shard = self._pool
         elif shard is None:
-            shard = Shard(self.world.sibling(), goal_radius_units=self.goal_radius_units)
-            self._shards[id(shard)] = shard
-        if not any(m.stepping for m in shard.members.values()):  # at the barrier's tick
+            shard = self._new_shard()
+        if id(shard) not in self._stepping:  # nobody steps it: it starts at the barrier's tick
             barrier = self._barrier_tick()
             shard.tick = max(shard.tick, self.tick if barrier is None else barrier)
         index = shard.add(robots)
-        for r, i in zip(robots, index, strict=True):
-            self.robot_index[r] = int(i)
+        self._robots.update(robots)
         pub = self.session.declare_publisher(
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -252,8 +249,7 @@ class WorldNode:
             return
         shard = m.shard
         shard.remove(m.index)
-        for r in m.robot_ids:
-            self.robot_index.pop(r, None)
+        self._robots.difference_update(m.robot_ids)
         del shard.members[agent_id]
         shard.waiting.discard(agent_id)
         if shard is not self._shared and shard is not self._pool:
@@ -261,6 +257,12 @@ class WorldNode:
         self._touch(shard)
         m.publisher.undeclare()
         log.info("agent %s left (robots %s)", agent_id, list(m.robot_ids))
+
+    def _new_shard(self) -> Shard:
+        """An empty shard of an isolated arena, with its own World."""
+        shard = Shard(self.world.sibling(), goal_radius_units=self.goal_radius_units)
+        self._shards[id(shard)] = shard
+        return shard
 
     def _set_barrier(self, m: Member, inside: bool) -> None:
         m.in_barrier = inside
@@ -274,13 +276,13 @@ class WorldNode:
         acts, and look at it again."""
         key = id(shard)
         if key in self._shards and any(m.stepping for m in shard.members.values()):
-            self._ticks[key] = shard.tick
+            self._stepping[key] = shard
         else:
-            self._ticks.pop(key, None)
+            self._stepping.pop(key, None)
         self._dirty[key] = shard
 
     def _barrier_tick(self) -> int | None:
-        return min(self._ticks.values()) if self._ticks else None
+        return min(s.tick for s in self._stepping.values()) if self._stepping else None
 
     def _handle(self, event: tuple) -> None:
         kind = event[0]
@@ -340,7 +342,6 @@ class WorldNode:
         shard.eval_of[member.index] = act.evaluation
         shard.done_of[member.index] = act.done
         shard.waiting.discard(agent_id)
-        member.deadline = math.inf
         if act.done.all() and not member.finished:
             # the agent now only waits for the observer: waiting for its acts would stall
             # every other robot for the act timeout
@@ -354,7 +355,7 @@ class WorldNode:
         """A member out of the barrier answered its probe: it is back from the next tick of
         its shard (whose commands of the probe's tick were zero: its robots stood still)."""
         shard = m.shard
-        if not any(o.stepping for o in shard.members.values()):
+        if id(shard) not in self._stepping:
             # its shard stood still meanwhile: go on at the barrier's tick (or the next one)
             barrier = self._barrier_tick()
             shard.tick = max(shard.tick + 1, barrier if barrier is not None else 0)
@@ -410,10 +411,9 @@ class WorldNode:
             if id(shard) not in self._shards:
                 continue
             self._send_due(shard)
-            if shard.waiting or id(shard) not in self._ticks or shard.tick != barrier:
+            if shard.waiting or id(shard) not in self._stepping or shard.tick != barrier:
                 continue
             self._step_shard(shard)
-            self._ticks[id(shard)] = shard.tick
             self._send_due(shard)  # before any other shard steps: its agents compute meanwhile
 
     def _send_due(self, shard: Shard) -> None:
@@ -435,7 +435,7 @@ class WorldNode:
                 continue
             shard = m.shard
             if shard.tick <= m.sent_tick:
-                if id(shard) in self._ticks:
+                if id(shard) in self._stepping:
                     continue  # its shard steps: probe at its next tick
                 shard.tick = m.sent_tick + 1
             m.probed_at, m.probe_tick = now, shard.tick
@@ -491,15 +491,15 @@ class WorldNode:
         if self.start_robots <= 0:
             return
         joined = self._wait(
-            lambda: len(self.robot_index) >= self.start_robots,
+            lambda: len(self._robots) >= self.start_robots,
             time.monotonic() + self.start_timeout_s,
         )
         if joined:
-            log.info("%d robots joined: the clock starts", len(self.robot_index))
+            log.info("%d robots joined: the clock starts", len(self._robots))
         elif not self.stopping:
             log.warning(
                 "%d of %d robots joined within %.0f s: starting without the others",
-                len(self.robot_index),
+                len(self._robots),
                 self.start_robots,
                 self.start_timeout_s,
             )
@@ -610,7 +610,7 @@ class WorldNode:
         p50, p99 = np.percentile(durations, [50, 99])
         status = WorldStatus(
             self.tick,
-            tuple(sorted(self.robot_index)),
+            tuple(sorted(self._robots)),
             tuple(sorted(self.members)),
             float(rate),
             self.clock,
