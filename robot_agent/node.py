@@ -70,6 +70,7 @@ class AgentNode:
         # every report not yet acknowledged by the observer, re-sent if it restarts
         self._pending: Pending[EvalReport] = Pending(PENDING_PER_ROBOT * len(ids))
         self._acked: dict[int, int] | None = None
+        self._resend_at = 0.0
         self._observer_joined = threading.Event()
         self._progress: dict[int, int] | None = None
         self._progress_sub = session.declare_subscriber(keys.observer_progress, self._on_progress)
@@ -134,7 +135,7 @@ class AgentNode:
             self.boundary[row] = saved["agent"]
             self.outbox[rid] = [EvalReport(**r) for r in saved["reports"]]
             for r in self.outbox[rid]:
-                self._pending.add(rid, r.evaluation, r)
+                self._pending.add(rid, r.evaluation, r, time.monotonic())
             log.info("robot %d resumes at evaluation %d", rid, int(self.agent.evaluation[row]))
 
     def _checkpoint(self, reports: list[EvalReport]) -> None:
@@ -145,7 +146,8 @@ class AgentNode:
         for rid, reps in by_robot.items():
             self.outbox[rid] = reps
             for r in reps:
-                if not self._pending.add(rid, r.evaluation, r) and self._pending.evicted == 1:
+                added = self._pending.add(rid, r.evaluation, r, time.monotonic())
+                if not added and self._pending.evicted == 1:
                     log.warning(
                         "the observer has acknowledged none of the last %d reports; "
                         "the oldest are no longer kept for it",
@@ -180,6 +182,17 @@ class AgentNode:
         self._acknowledge()
         for rid, _, report in self._pending:
             self._eval_pubs[rid].put(codec.encode(report))
+
+    def _resend_overdue(self, now: float) -> None:
+        """Once a second: send again the reports the observer has long left unconfirmed (lost
+        on the way, most likely; see `Pending`)."""
+        self._resend_at = now + 1.0
+        self._acknowledge()
+        overdue = self._pending.overdue(now)
+        for rid, _, report in overdue:
+            self._eval_pubs[rid].put(codec.encode(report))
+        if overdue:
+            log.info("re-sent %d reports the observer has not confirmed", len(overdue))
 
     def _roll_back_if_replaced(self, sense: Sense) -> None:
         """The world placed our robots again (it restarted, or we rejoined): the evaluations
@@ -260,6 +273,8 @@ class AgentNode:
             assert isinstance(sense, Sense)
             if self._observer_joined.is_set():
                 self._resend()
+            elif (now := time.monotonic()) >= self._resend_at:
+                self._resend_overdue(now)
             self._roll_back_if_replaced(sense)
             act, reports = self.agent.act(sense)
             self._act_pub.put(codec.encode(act))
@@ -284,6 +299,8 @@ class AgentNode:
         while not self.stopping and time.monotonic() < deadline:
             if self._observer_joined.is_set():
                 self._resend()
+            elif (now := time.monotonic()) >= self._resend_at:
+                self._resend_overdue(now)
             rows = self._progress
             if rows is not None and all(rows.get(r, 0) >= want for r in self.agent.robot_ids):
                 return

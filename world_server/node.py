@@ -23,8 +23,10 @@ the world steps one agent's robots while the other agents are still computing th
 each robot still gets exactly one act per step, in order, so runs are the same.
 
 The ``realtime`` clock ticks at ``--rate`` and applies each robot's latest command instead of
-waiting. Malformed or foreign messages are dropped, counted by kind and logged once per kind;
-the counters are in the `WorldStatus` published every second.
+waiting. Under either clock an evaluation whose last act was never stepped (dropped as late,
+or replaced by a later one) still ends, at the next step, so every evaluation is traced once.
+Malformed or foreign messages are dropped, counted by kind and logged once per kind; the
+counters are in the `WorldStatus` published every second.
 """
 
 from __future__ import annotations
@@ -337,10 +339,7 @@ class WorldNode:
                     )
                 )
             return
-        shard.commands[member.index] = act.commands
-        shard.step_of[member.index] = act.step
-        shard.eval_of[member.index] = act.evaluation
-        shard.done_of[member.index] = act.done
+        shard.take_act(member.index, act)
         shard.waiting.discard(agent_id)
         if act.done.all() and not member.finished:
             # the agent now only waits for the observer: waiting for its acts would stall
@@ -387,7 +386,7 @@ class WorldNode:
                 self._expire(now)
                 self._probe(now)
                 self._advance()
-                self._publish_status()
+                self._each_second()
             wait = max(self._housekeeping_at - time.monotonic(), 0.0)
             try:
                 event = self.events.get(timeout=wait)
@@ -483,7 +482,7 @@ class WorldNode:
                 self._step_shard(shard)
             self._dirty.clear()
             self._ticked(self.tick)
-            self._publish_status()
+            self._each_second()
 
     def _wait_for_start(self) -> None:
         """Before the first tick, wait for ``start_robots`` robots (at most ``start_timeout_s``),
@@ -517,7 +516,7 @@ class WorldNode:
             try:
                 self._handle(self.events.get(timeout=min(remaining, 0.2)))
             except queue.Empty:
-                self._publish_status()
+                self._each_second()
         return True
 
     def _drain(self) -> None:
@@ -562,7 +561,7 @@ class WorldNode:
             )
             payload = codec.encode(msg)
             self._trace_pub(e.robot_id).put(payload)
-            if not self._history.add(e.robot_id, e.evaluation, payload):
+            if not self._history.add(e.robot_id, e.evaluation, payload, time.monotonic()):
                 self.drops.add(
                     MessageError(
                         "trace-unacknowledged",
@@ -599,10 +598,19 @@ class WorldNode:
         )
         self._snapshot_pub.put(codec.encode(snap))
 
-    def _publish_status(self, force: bool = False) -> None:
+    def _each_second(self) -> None:
+        """The status, and again the traces the observer has long left unconfirmed."""
         now = time.monotonic()
-        if not force and now - self._status_time < 1.0:
+        if now - self._status_time < 1.0:
             return
+        overdue = self._history.overdue(now)
+        for robot_id, _, payload in overdue:
+            self._trace_pub(robot_id).put(payload)
+        if overdue:
+            log.info("re-sent %d traces the observer has not confirmed", len(overdue))
+        self._publish_status(now)
+
+    def _publish_status(self, now: float) -> None:
         rate = (self.tick - self._ticks_at_status) / max(now - self._status_time, 1e-9)
         self._ticks_at_status, self._status_time = self.tick, now
         durations = np.array(self._tick_s) * 1e3 if self._tick_s else np.zeros(1)
@@ -621,7 +629,7 @@ class WorldNode:
         self._status_pub.put(codec.encode(status))
 
     def close(self) -> None:
-        self._publish_status(force=True)
+        self._publish_status(time.monotonic())
 
 
 def main(argv: list[str] | None = None) -> int:

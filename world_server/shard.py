@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_protocol.messages import Act
 from world_server.trace import Trace, VisitTracker
 from world_server.world import World
 
@@ -48,6 +49,11 @@ class Shard:
         self.step_of = np.zeros(0, np.int64)  # per slot: the step its agent's last act was
         self.eval_of = np.zeros(0, np.int64)
         self.done_of = np.zeros(0, bool)
+        # per slot: the first evaluation the world has not ended yet (-1 before the first act)
+        self.open_of = np.zeros(0, np.int64)
+        # slot -> evaluations whose last act was never stepped; they end at the next step
+        # (see `take_act`)
+        self.ends_due: dict[int, list[int]] = {}
         self.barrier_of = np.zeros(0, bool)
         self.robot_of = np.zeros(0, np.int64)  # per slot: the robot there, -1 if none
 
@@ -58,10 +64,12 @@ class Shard:
         self._grow()
         for i in index:
             self.tracker.clear(int(i))
+            self.ends_due.pop(int(i), None)
         self.robot_of[index] = robot_ids
         self.step_of[index] = -1
         self.eval_of[index] = 0
         self.done_of[index] = False
+        self.open_of[index] = -1
         self.barrier_of[index] = True
         self.trans[index] = 0.0
         self.rot[index] = 0.0
@@ -74,6 +82,8 @@ class Shard:
             self.world.remove_robot(int(i))
         self.robot_of[index] = -1
         self.step_of[index] = -1
+        for i in index:
+            self.ends_due.pop(int(i), None)
         self.barrier_of[index] = False
 
     def _grow(self) -> None:
@@ -89,15 +99,37 @@ class Shard:
         self.step_of = np.concatenate([self.step_of, np.full(extra, -1)])
         self.eval_of = np.concatenate([self.eval_of, np.zeros(extra, np.int64)])
         self.done_of = np.concatenate([self.done_of, np.zeros(extra, bool)])
+        self.open_of = np.concatenate([self.open_of, np.full(extra, -1)])
         self.barrier_of = np.concatenate([self.barrier_of, np.zeros(extra, bool)])
         self.robot_of = np.concatenate([self.robot_of, np.full(extra, -1)])
         self.tracker.resize(n)
 
     # -- stepping --------------------------------------------------------------------------
+    def take_act(self, index: np.ndarray, act: Act) -> None:
+        """Keep an agent's act (its robots' slots `index`) for the next step.
+
+        An evaluation's last act may never be stepped: the lockstep clock drops the late act of
+        an agent that missed its tick (the agent comes back with the acts of its next
+        evaluation), and under the realtime clock an agent that fell behind answers its
+        backlog of senses in a burst, so acts replace each other before a step (a burst can
+        pass over a whole evaluation). Such an evaluation still ends, at the next step, or its
+        trace would never reach the observer.
+        """
+        new = act.evaluation
+        opened = self.open_of[index]
+        for j in np.flatnonzero((opened >= 0) & (new > opened)):
+            i = int(index[j])
+            self.ends_due.setdefault(i, []).extend(range(int(opened[j]), int(new[j])))
+        self.open_of[index] = new
+        self.commands[index] = act.commands
+        self.step_of[index] = act.step
+        self.eval_of[index] = new
+        self.done_of[index] = act.done
+
     def step(self, *, steps: int, reset_ends: bool) -> list[Ended]:
         """Step every robot with its command; returns the evaluations that ended (an act that
-        was its evaluation's last step), whose robots are put back at their start pose if
-        `reset_ends`. ``tick`` goes up by one."""
+        was its evaluation's last step, or one due from `take_act`), whose robots are put back
+        at their start pose if `reset_ends`. ``tick`` goes up by one."""
         tick = self.tick
         self.tick += 1
         world = self.world
@@ -116,9 +148,17 @@ class Shard:
         )
         self.tracker.record(xy, trans)
         readings = res.readings
+        ended = []
+        due = self.ends_due
+        if due:
+            self.ends_due = {}
+        for i, evaluations in due.items():
+            for e in evaluations:
+                trace = self.tracker.finish(i, res.xy[i], res.heading_rad[i])
+                ended.append(Ended(int(self.robot_of[i]), e, tick, trace))
         # every robot whose act was its evaluation's last step, in one pass over the slots
         ends = np.flatnonzero((self.step_of == steps - 1) & ~self.done_of & self.barrier_of)
-        ended = [
+        ended.extend(
             Ended(
                 int(self.robot_of[i]),
                 int(self.eval_of[i]),
@@ -126,8 +166,11 @@ class Shard:
                 self.tracker.finish(int(i), res.xy[i], res.heading_rad[i]),
             )
             for i in ends
-        ]
+        )
         self.step_of[ends] = -1  # handled: a stalled agent's old act must not end it twice
+        self.open_of[ends] = self.eval_of[ends] + 1
+        if due:
+            ends = np.union1d(ends, np.fromiter(due, np.int64, len(due)))
         if len(ends) and reset_ends:
             world.reset(ends)
             readings = world.sense()

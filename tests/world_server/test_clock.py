@@ -6,6 +6,7 @@ publishes are caught on the members' publishers.
 """
 
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig
 from swarm_protocol.keys import Keys
-from swarm_protocol.messages import Act
+from swarm_protocol.messages import Act, ObserverProgress
+from swarm_protocol.pending import Pending
 from world_server.node import WorldNode
 from world_server.world import World
 
@@ -63,7 +65,7 @@ def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0, s
     return node, keys, sent
 
 
-def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0):
+def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0, evaluation=0):
     robots = node.members[agent_id].robot_ids
     k = len(robots)
     payload = codec.encode(
@@ -71,7 +73,7 @@ def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0):
             tick,
             robots,
             np.tile(np.asarray(command, float), (k, 1)),
-            np.zeros(k, np.int64),
+            np.full(k, evaluation, np.int64),
             np.full(k, step, np.int64),
             np.zeros(k, bool),
         )
@@ -180,6 +182,67 @@ def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(session):
     start = node.world.arena.start_xy
     for m in node.members.values():  # protocol paper: back at the start for the next one
         assert np.allclose(m.shard.world.xy[m.index], start)
+
+
+def test_an_evaluation_whose_last_act_came_too_late_still_ends_once(session):
+    node, keys, sent = make_node(session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5)
+    traced = []
+
+    class Pub:
+        def put(self, payload):
+            traced.append(codec.decode(payload, "trace"))
+
+    node._trace_pub = lambda rid: Pub()
+    node._advance()
+    for t in range(STEPS - 1):
+        act(node, keys, "a", t, step=t)
+        act(node, keys, "b", t, step=t)
+    a = node.members["a"]
+    node._expire(a.deadline)  # a misses the act of its evaluation's last step
+    assert not a.in_barrier
+    act(node, keys, "b", STEPS - 1, step=STEPS - 1)
+    act(node, keys, "a", STEPS - 1, step=STEPS - 1)  # late: not taken
+    assert [(tr.robot_id, tr.evaluation) for tr in traced] == [(1, 0)]
+    sent.clear()
+    node._probe(a.probed_at + 1.0)
+    (probe,) = [t for who, t in sent if who == "a"]
+    act(node, keys, "a", probe, step=0, evaluation=1)  # the agent went on to evaluation 1
+    assert a.in_barrier
+    tick, b = a.sent_tick, node.members["b"]
+    act(node, keys, "a", tick, step=1, evaluation=1)
+    act(node, keys, "b", b.sent_tick, step=0, evaluation=1)  # the barrier passes `tick`
+    assert a.shard.tick == tick + 1
+    assert [(tr.robot_id, tr.evaluation, tr.tick) for tr in traced][1:] == [(0, 0, tick)]
+    act(node, keys, "a", tick + 1, step=2, evaluation=1)
+    act(node, keys, "b", b.sent_tick, step=1, evaluation=1)
+    assert a.shard.tick == tick + 2 and len(traced) == 2
+
+
+def test_a_trace_the_observer_leaves_unconfirmed_is_sent_again_until_confirmed(session):
+    node, keys, _ = make_node(session, "shared", {"a": (0,)})
+    traced = []
+
+    class Pub:
+        def put(self, payload):
+            traced.append(codec.decode(payload, "trace").evaluation)
+
+    node._trace_pub = lambda rid: Pub()
+    node._history = Pending(10, resend_after_s=0.05, resend_max_s=0.05)
+    node._advance()
+    for t in range(STEPS):
+        act(node, keys, "a", t, step=t)
+    assert traced == [0]
+
+    def one_second_later():
+        time.sleep(0.06)
+        node._status_time -= 1.0
+        node._each_second()
+
+    one_second_later()
+    assert traced == [0, 0]  # lost on the way, it seems: sent again
+    node._handle(("progress", "", codec.encode(ObserverProgress({0: 1}))))
+    one_second_later()
+    assert traced == [0, 0]  # written: no more
 
 
 def test_snapshots_hold_every_robot_after_the_same_tick_though_shards_run_ahead(session):
