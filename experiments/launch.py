@@ -383,6 +383,13 @@ def run(args: argparse.Namespace) -> int:
         )
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
+    except OSError as exc:  # our own pids.json, or a restarted child's log, on a full disk
+        print(
+            f"error: the launcher could not write ({exc}): disk full or unwritable run "
+            f"directory; the checkpoints written so far are intact, rerun the same command "
+            f"to resume",
+            file=sys.stderr,
+        )
     finally:
         stop_all([*agents, observer, world])
         signal.signal(signal.SIGINT, previous)

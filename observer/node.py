@@ -327,6 +327,6 @@ def main(argv: list[str] | None = None) -> int:
         if node is not None:
             try:
                 node.close()
-            except OSError as exc:
-                log.error("cannot write summary.json or close the recording: %s", exc)
+            except Exception:  # any error (a file cut short by a full disk): the rows stand,
+                log.exception("cannot write summary.json or close the recording")  # the status too
         session.close()

@@ -279,8 +279,12 @@ class SwarmResults:
         idx = base.with_suffix(".idx")
         if not idx.exists():
             return []
-        counts = np.frombuffer(idx.read_bytes(), dtype="<u4")
-        ids = np.frombuffer(base.with_suffix(".bin").read_bytes(), dtype="<u2")
+        # whole numbers only: a write cut short by a full disk can leave part of one (the
+        # cells are written before their count, so every count's cells are there)
+        raw = idx.read_bytes()
+        counts = np.frombuffer(raw[: len(raw) // 4 * 4], dtype="<u4")
+        raw = base.with_suffix(".bin").read_bytes()
+        ids = np.frombuffer(raw[: len(raw) // 2 * 2], dtype="<u2")
         return np.split(ids[: int(counts.sum())], np.cumsum(counts)[:-1]) if len(counts) else []
 
     def rows(self) -> list[dict]:

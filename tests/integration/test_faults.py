@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from rerun.chunk import RrdReader
@@ -175,6 +176,32 @@ def test_a_full_disk_mid_run_stops_the_swarm_with_checkpoints_intact(tmp_path):
         for pid in children(out).values():
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)  # nothing left running
+
+
+def test_a_launcher_that_cannot_write_stops_the_run_cleanly(launched):
+    """The launcher's own writes (pids.json, on each restart) failing: a clear error, the
+    run INCOMPLETE, nothing left running; not a traceback."""
+    start, out = launched
+    proc = start(2, "--evaluations", "50", "--steps", "200")
+    wait_for(lambda: len(rows(out)) >= 2, 180, "a first evaluation")
+    pids = children(out)
+    (out / "pids.json.tmp").mkdir()  # pids.json can no longer be replaced
+    os.kill(pids["agent-0"], signal.SIGKILL)  # the launcher restarts it: and records its pid
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, stderr[-3000:]
+    assert "the launcher could not write" in stderr and "run INCOMPLETE" in stderr
+    assert "Traceback" not in stderr
+    for pid in pids.values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    # nor the restarted agent, whose pid never reached pids.json
+    running = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        with contextlib.suppress(OSError):
+            if str(out).encode() in cmdline.read_bytes():
+                running.append(cmdline.parent.name)
+    assert running == []
+    _csv_is_whole(out / "evaluations.csv")
 
 
 def test_a_full_disk_stops_replicate_and_a_rerun_resumes(tmp_path):

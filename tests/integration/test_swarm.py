@@ -338,7 +338,7 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
         "--evaluations",
         "4",
         "--steps",
-        "300",
+        "1000",
         "--fitness",
         "discovery",
         "--inherit",
@@ -350,6 +350,13 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
     session = open_session(SessionOptions("client", connect=(info["endpoint"],)))
+    logs = {name: out / f"logs/{name}.log" for name in ("world", "observer", "agent-0")}
+
+    def logged(name, text):
+        return logs[name].exists() and text in logs[name].read_text()
+
+    # garbage sent before an agent subscribes reaches nobody: begin when the clock starts
+    wait_for(lambda: logged("world", "the clock starts"), 120, "the agents to join")
     rng = np.random.default_rng(0)
     targets = [
         keys.act("agent-0"),
@@ -378,10 +385,17 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
         codec.encode(EvalReport(5, 0, 1, float("nan"), 0.0, 0.2, "first", False, 0, 1)),
         codec.packb({"v": 99, "k": "sense"}),
     ]
+
+    def every_node_dropped_some():
+        return all(logged(name, "dropping a bad message") for name in logs)
+
     try:
-        deadline = time.monotonic() + 8
+        start = time.monotonic()
         sent = 0
-        while time.monotonic() < deadline and proc.poll() is None:
+        # at least 2 s of it, until every node has logged a drop (or 60 s have passed)
+        while proc.poll() is None and time.monotonic() - start < 60:
+            if time.monotonic() - start > 2 and every_node_dropped_some():
+                break
             for key in targets:
                 session.put(key, payloads[sent % len(payloads)])
                 sent += 1

@@ -1,6 +1,8 @@
 """A run directory's checkpoint: numbered files, the newest wins, older ones are removed."""
 
-from observer.results import _MAGIC, RunFiles
+import numpy as np
+
+from observer.results import _MAGIC, SWARM_COLUMNS, RunFiles, SwarmResults
 
 
 def _names(directory):
@@ -42,3 +44,29 @@ def test_a_run_directory_of_the_older_layout_resumes_and_moves_on(tmp_path):
     files.close()
     assert _names(directory) == ["state-5.bin"]
     assert RunFiles(directory).read_checkpoint() == (5, b"new")
+
+
+def _swarm_row(rid, evaluation):
+    row = {c: 0 for c in SWARM_COLUMNS}
+    row.update(robot_id=rid, evaluation=evaluation, fitness=1.5, tick=10 * (evaluation + 1))
+    return row
+
+
+def test_swarm_visits_read_back_whole_after_writes_cut_short(tmp_path):
+    """A full disk can cut the observer's last write of cells or of their count short; what
+    is read back (for summary.json, or by a restarted observer) is every whole evaluation."""
+    results = SwarmResults(tmp_path)
+    cells = [np.array([3, 4, 5], np.uint16), np.array([7], np.uint16)]
+    for e, c in enumerate(cells):
+        results.append(_swarm_row(0, e), c)
+    with open(tmp_path / "visits/robot-0.bin", "ab") as fh:
+        fh.write(b"\x09")  # half of a third evaluation's first cell
+    with open(tmp_path / "visits/robot-0.idx", "ab") as fh:
+        fh.write(b"\x01\x00")  # half of its count
+    got = results.visits(0)
+    assert [v.tolist() for v in got] == [[3, 4, 5], [7]]
+    results.close()
+    again = SwarmResults(tmp_path)  # a restarted observer keeps the two rows and their cells
+    assert again.written == {(0, 0), (0, 1)}
+    assert [v.tolist() for v in again.visits(0)] == [[3, 4, 5], [7]]
+    again.close()
