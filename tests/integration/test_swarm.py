@@ -545,6 +545,38 @@ def test_the_realtime_clock_ticks_at_its_rate_and_completes(tmp_path):
         assert int(r["tick"]) >= (int(r["evaluation"]) + 1) * 200 - 1
 
 
+def test_a_realtime_agent_that_catches_up_in_a_burst_loses_no_evaluation(launched):
+    """Frozen for 0.7 s (under its 1 s lease) while the realtime clock runs on, an agent then
+    answers its backlog of 70 senses in a burst: more than an evaluation of 50 steps, so the
+    act of an evaluation's last step is replaced by later ones before the world steps it."""
+    start, out = launched
+    proc = start(
+        2,
+        "--clock",
+        "realtime",
+        "--rate",
+        "100",
+        "--evaluations",
+        "6",
+        "--steps",
+        "50",
+        "--observer-wait",
+        "20",
+    )
+    wait_for(lambda: len(rows(out)) >= 1, 120, "a first evaluation")
+    victim = children(out)["agent-1"]
+    os.kill(victim, signal.SIGSTOP)
+    time.sleep(0.7)
+    os.kill(victim, signal.SIGCONT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    world = (out / "logs/world.log").read_text()
+    until_done = world[: world.index("agent agent-1 finished")]
+    assert "agent agent-1 left" not in until_done  # it stayed a member: its lease held
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(2) for e in range(6)]
+
+
 def test_a_killed_launcher_leaves_no_process_behind(launched):
     start, out = launched
     proc = start(2, "--evaluations", "50", "--steps", "500")
