@@ -72,10 +72,14 @@ class AgentNode:
         self._acked: dict[int, int] | None = None
         self._resend_at = 0.0
         self._observer_joined = threading.Event()
+        # resending overdue reports is for an observer that is there and missed them: one that
+        # is away gets every report it lacks when it comes back (`_resend`). A count, not a
+        # flag: a restarted observer's token may appear before its old one is gone
+        self._observers = 0
         self._progress: dict[int, int] | None = None
         self._progress_sub = session.declare_subscriber(keys.observer_progress, self._on_progress)
         self._observer = session.liveliness().declare_subscriber(
-            keys.observer_alive, self._on_observer
+            keys.observer_alive, self._on_observer, history=True
         )
         self._act_pub = session.declare_publisher(
             keys.act(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
@@ -108,7 +112,10 @@ class AgentNode:
 
     def _on_observer(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
+            self._observers += 1
             self._observer_joined.set()
+        else:
+            self._observers = max(self._observers - 1, 0)
 
     def _on_sms(self, sample: zenoh.Sample) -> None:
         self._sms_in.put((str(sample.key_expr), sample.payload.to_bytes()))
@@ -187,6 +194,8 @@ class AgentNode:
         """Once a second: send again the reports the observer has long left unconfirmed (lost
         on the way, most likely; see `Pending`)."""
         self._resend_at = now + 1.0
+        if not self._observers:
+            return
         self._acknowledge()
         overdue = self._pending.overdue(now)
         for rid, _, report in overdue:

@@ -170,6 +170,10 @@ class WorldNode:
         self._joins = 0
         # every published trace the observer has not acknowledged, re-sent if it restarts
         self._history: Pending[bytes] = Pending(PENDING_TRACES)
+        # overdue traces are re-sent to an observer that is there and missed them; one that is
+        # away gets every trace it lacks when it comes back. A count, not a flag: a restarted
+        # observer's token may appear before its old one is gone
+        self._observers = 0
         self.stopping = False
         k = self.keys
         self._token = session.liveliness().declare_token(k.world_alive)
@@ -178,7 +182,7 @@ class WorldNode:
             k.all_agents_alive, self._on_alive, history=True
         )
         self._observer = session.liveliness().declare_subscriber(
-            k.observer_alive, self._on_observer
+            k.observer_alive, self._on_observer, history=True
         )
         self._progress = session.declare_subscriber(
             k.observer_progress,
@@ -202,8 +206,7 @@ class WorldNode:
         self.events.put(("alive", sample.kind, str(sample.key_expr)))
 
     def _on_observer(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.events.put(("observer",))
+        self.events.put(("observer", sample.kind == zenoh.SampleKind.PUT))
 
     # -- membership -----------------------------------------------------------------------------
     def _join(self, key: str) -> None:
@@ -289,9 +292,14 @@ class WorldNode:
     def _handle(self, event: tuple) -> None:
         kind = event[0]
         if kind == "observer":  # a (re)started observer: send it the unacknowledged traces
+            if not event[1]:
+                self._observers = max(self._observers - 1, 0)
+                return
+            self._observers += 1
             for robot_id, _, payload in self._history:
                 self._trace_pub(robot_id).put(payload)
-            log.info("re-sent %d unacknowledged traces to a new observer", len(self._history))
+            if self._history:
+                log.info("re-sent %d unacknowledged traces to a new observer", len(self._history))
         elif kind == "progress":
             try:
                 progress = codec.decode(event[2], "progress")
@@ -603,7 +611,7 @@ class WorldNode:
         now = time.monotonic()
         if now - self._status_time < 1.0:
             return
-        overdue = self._history.overdue(now)
+        overdue = self._history.overdue(now) if self._observers else []
         for robot_id, _, payload in overdue:
             self._trace_pub(robot_id).put(payload)
         if overdue:

@@ -45,6 +45,7 @@ def report(evaluation: int) -> EvalReport:
 
 def test_an_unconfirmed_report_is_sent_again_later_and_later_until_confirmed(node):
     pub = node._eval_pubs[0]
+    node._observers = 1
     t0 = time.monotonic()
     node._checkpoint([report(0)])
     node._publish_outbox()
@@ -63,8 +64,18 @@ def test_an_unconfirmed_report_is_sent_again_later_and_later_until_confirmed(nod
     assert pub.sent == [0, 0, 0] and len(node._pending) == 0
 
 
+def test_no_report_is_sent_again_while_no_observer_is_there(node):
+    pub = node._eval_pubs[0]
+    t0 = time.monotonic()
+    node._checkpoint([report(0)])
+    node._publish_outbox()
+    node._resend_overdue(t0 + 100 * node._pending.resend_after_s)
+    assert pub.sent == [0]  # an observer that comes back is given it then
+
+
 def test_a_lingering_agent_sends_its_lost_last_report_again(node):
     pub = node._eval_pubs[0]
+    node._observers = 1
     node._pending.resend_after_s = 0.05
     node._checkpoint([report(2)])
     node._publish_outbox()

@@ -239,10 +239,21 @@ def test_a_trace_the_observer_leaves_unconfirmed_is_sent_again_until_confirmed(s
         node._each_second()
 
     one_second_later()
-    assert traced == [0, 0]  # lost on the way, it seems: sent again
+    assert traced == [0]  # no observer there: it gets every trace when it comes
+    node._handle(("observer", True))
+    assert traced == [0, 0]
+    one_second_later()
+    assert traced == [0, 0, 0]  # it is there, and lacks it: lost on the way, it seems
     node._handle(("progress", "", codec.encode(ObserverProgress({0: 1}))))
     one_second_later()
-    assert traced == [0, 0]  # written: no more
+    assert traced == [0, 0, 0]  # written: no more
+    node._handle(("observer", True))  # a restarted observer's token, before its old one goes
+    node._handle(("observer", False))
+    for t in range(STEPS, 2 * STEPS):
+        act(node, keys, "a", t, step=t - STEPS, evaluation=1)
+    assert traced == [0, 0, 0, 1]
+    one_second_later()
+    assert traced == [0, 0, 0, 1, 1]  # an observer is there still
 
 
 def test_snapshots_hold_every_robot_after_the_same_tick_though_shards_run_ahead(session):
