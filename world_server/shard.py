@@ -117,10 +117,12 @@ class Shard:
         """
         new = act.evaluation
         opened = self.open_of[index]
-        for j in np.flatnonzero((opened >= 0) & (new > opened)):
-            i = int(index[j])
-            self.ends_due.setdefault(i, []).extend(range(int(opened[j]), int(new[j])))
-        self.open_of[index] = new
+        passed = new > opened
+        if passed.any():  # rare (and at a robot's first act, when `opened` is -1)
+            for j in np.flatnonzero(passed & (opened >= 0)):
+                i = int(index[j])
+                self.ends_due.setdefault(i, []).extend(range(int(opened[j]), int(new[j])))
+            self.open_of[index] = new
         self.commands[index] = act.commands
         self.step_of[index] = act.step
         self.eval_of[index] = new
