@@ -169,8 +169,9 @@ class Shard:
             )
             for i in ends
         )
-        self.step_of[ends] = -1  # handled: a stalled agent's old act must not end it twice
-        self.open_of[ends] = self.eval_of[ends] + 1
+        if len(ends):
+            self.step_of[ends] = -1  # handled: a stalled agent's old act must not end it twice
+            self.open_of[ends] = self.eval_of[ends] + 1
         if due:
             ends = np.union1d(ends, np.fromiter(due, np.int64, len(due)))
         if len(ends) and reset_ends:
