@@ -67,7 +67,8 @@ class AgentNode:
         # its last evaluation boundary (initial, resumed, or last checkpointed)
         self.boundary = [agent.get_state(row) for row in range(agent.k)]
         self._incarnation: int | None = None
-        # every report not yet acknowledged by the observer, re-sent if it restarts
+        # every report not yet acknowledged by the observer, re-sent if it restarts or if it
+        # is overdue (`_resend_overdue`)
         self._pending: Pending[EvalReport] = Pending(PENDING_PER_ROBOT * len(ids))
         self._acked: dict[int, int] | None = None
         self._resend_at = 0.0

@@ -168,7 +168,8 @@ class WorldNode:
         # carries changes whenever this world (or a restarted one) places an agent's robots.
         self._epoch = int.from_bytes(os.urandom(5), "little") << 16
         self._joins = 0
-        # every published trace the observer has not acknowledged, re-sent if it restarts
+        # every published trace the observer has not acknowledged, re-sent if it restarts or
+        # if it is overdue (`_each_second`)
         self._history: Pending[bytes] = Pending(PENDING_TRACES)
         # overdue traces are re-sent to an observer that is there and missed them; one that is
         # away gets every trace it lacks when it comes back. A count, not a flag: a restarted
@@ -291,7 +292,7 @@ class WorldNode:
 
     def _handle(self, event: tuple) -> None:
         kind = event[0]
-        if kind == "observer":  # a (re)started observer: send it the unacknowledged traces
+        if kind == "observer":  # a token came (give that observer every trace it lacks) or went
             if not event[1]:
                 self._observers = max(self._observers - 1, 0)
                 return
