@@ -407,10 +407,11 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
     assert got == [(r, e) for r in range(2) for e in range(4)]
     summary = json.loads((out / "summary.json").read_text())
-    assert sum(summary["drops"]["world"].values()) > 0
-    assert sum(summary["drops"]["observer"].values()) > 0
+    why = f"{stderr[-2000:]}\nobserver.log:\n{logs['observer'].read_text()[-2000:]}"
+    assert sum(summary["drops"]["world"].values()) > 0, why
+    assert sum(summary["drops"]["observer"].values()) > 0, why
     agent_log = (out / "logs/agent-0.log").read_text()
-    assert "dropping a bad message" in agent_log
+    assert "dropping a bad message" in agent_log, why
     # the discovery tables did travel: robot 0 holds robot 1's own visits, robot 1 robot 0's
     from swarm_protocol import codec as c
 
