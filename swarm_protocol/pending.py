@@ -42,7 +42,6 @@ class Pending(Generic[T]):
         self.limit = limit
         self.resend_after_s, self.resend_max_s = resend_after_s, resend_max_s
         self.evicted = 0  # items dropped unacknowledged because the bound was reached
-        self.resent = 0  # items `overdue` handed back to be sent again
         # key -> [item, when it is next overdue, the wait after that]
         self._items: dict[tuple[int, int], list] = {}
 
@@ -73,7 +72,6 @@ class Pending(Generic[T]):
                 wait = min(2.0 * entry[2], self.resend_max_s)
                 entry[1], entry[2] = now + wait, wait
                 due.append((key[0], key[1], entry[0]))
-        self.resent += len(due)
         return due
 
     def of(self, robot_id: int) -> list[T]:

@@ -64,7 +64,6 @@ class Shard:
         self._grow()
         for i in index:
             self.tracker.clear(int(i))
-            self.ends_due.pop(int(i), None)
         self.robot_of[index] = robot_ids
         self.step_of[index] = -1
         self.eval_of[index] = 0

@@ -48,7 +48,6 @@ def test_an_item_unacknowledged_past_its_wait_is_overdue_with_a_doubling_wait():
     assert p.overdue(15.0) == [(0, 0, "a")]
     times = [15] + [t for t in range(16, 300) if p.overdue(float(t))]
     assert [b - a for a, b in itertools.pairwise(times)] == [20, 30, 30, 30, 30, 30, 30, 30, 30]
-    assert p.resent == 3 + len(times) - 1
     p.acknowledge({0: 1})
     assert p.overdue(1e6) == [] and len(p) == 0
 
