@@ -166,6 +166,22 @@ def test_an_isolated_swarm_stepped_agent_by_agent_equals_runs_0_and_1_of_replica
     assert "missed tick" not in (tmp_path / "swarm/logs/world.log").read_text()
 
 
+def _freeze_agent_1_and_finish(proc, out):
+    """Once a first evaluation is written, agent-1 frozen 0.7 s (under its 1 s liveliness
+    lease); the run must complete with agent-1 a member throughout. Returns the world's log."""
+    wait_for(lambda: len(rows(out)) >= 1, 120, "a first evaluation")
+    victim = children(out)["agent-1"]
+    os.kill(victim, signal.SIGSTOP)
+    time.sleep(0.7)
+    os.kill(victim, signal.SIGCONT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    world = (out / "logs/world.log").read_text()
+    until_done = world[: world.index("agent agent-1 finished")]
+    assert "agent agent-1 left" not in until_done  # it stayed a member: its lease held
+    return world
+
+
 @pytest.mark.parametrize("mode", ["shared", "isolated"])
 def test_a_frozen_agent_is_left_out_then_taken_back_and_nothing_is_lost(launched, mode):
     """Frozen for longer than the act timeout but less than its liveliness lease (1 s): the
@@ -175,18 +191,9 @@ def test_a_frozen_agent_is_left_out_then_taken_back_and_nothing_is_lost(launched
     proc = start(
         3, "--evaluations", "4", "--steps", "300", "--mode", mode, "--act-timeout", "0.25", *own
     )
-    wait_for(lambda: len(rows(out)) >= 1, 120, "a first evaluation")
-    victim = children(out)["agent-1"]
-    os.kill(victim, signal.SIGSTOP)
-    time.sleep(0.7)
-    os.kill(victim, signal.SIGCONT)
-    _, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr[-3000:]
-    world = (out / "logs/world.log").read_text()
+    world = _freeze_agent_1_and_finish(proc, out)
     assert "agent agent-1 missed tick" in world
     assert "agent agent-1 is back in the barrier" in world
-    until_done = world[: world.index("agent agent-1 finished")]
-    assert "agent agent-1 left" not in until_done  # it stayed a member: its lease held
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
     assert got == [(r, e) for r in range(3) for e in range(4)]
 
@@ -564,16 +571,7 @@ def test_a_realtime_agent_that_catches_up_in_a_burst_loses_no_evaluation(launche
         "--observer-wait",
         "20",
     )
-    wait_for(lambda: len(rows(out)) >= 1, 120, "a first evaluation")
-    victim = children(out)["agent-1"]
-    os.kill(victim, signal.SIGSTOP)
-    time.sleep(0.7)
-    os.kill(victim, signal.SIGCONT)
-    _, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr[-3000:]
-    world = (out / "logs/world.log").read_text()
-    until_done = world[: world.index("agent agent-1 finished")]
-    assert "agent agent-1 left" not in until_done  # it stayed a member: its lease held
+    _freeze_agent_1_and_finish(proc, out)
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
     assert got == [(r, e) for r in range(2) for e in range(6)]
 

@@ -4,7 +4,6 @@ again, later and later, until the observer's progress confirms it.
 A real AgentNode on a loopback zenoh router; its report publishers are replaced by catchers.
 """
 
-import socket
 import time
 
 import numpy as np
@@ -13,7 +12,6 @@ import pytest
 from robot_agent.agent import AgentBatch, AgentConfig
 from robot_agent.node import AgentNode
 from swarm_protocol import codec
-from swarm_protocol import node as znode
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import EvalReport
 
@@ -27,16 +25,11 @@ class Caught:
 
 
 @pytest.fixture
-def node():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    session = znode.open_session(znode.SessionOptions("router", listen=(f"tcp/127.0.0.1:{port}",)))
+def node(router_session):
     agent = AgentBatch([0], ["curiosity"], [np.random.SeedSequence(0)], config=AgentConfig(3, 5))
-    n = AgentNode(session, Keys("node"), agent, agent_id="agent-0", checkpoint_dir=None)
+    n = AgentNode(router_session, Keys("node"), agent, agent_id="agent-0", checkpoint_dir=None)
     n._eval_pubs[0] = Caught()
-    yield n
-    session.close()
+    return n
 
 
 def report(evaluation: int) -> EvalReport:

@@ -5,15 +5,12 @@ and acts are handed to the node as the events its callbacks would enqueue, and t
 publishes are caught on the members' publishers.
 """
 
-import socket
 import time
 
 import numpy as np
-import pytest
 import zenoh
 
 from swarm_protocol import codec
-from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import Act, ObserverProgress
@@ -37,16 +34,6 @@ class Caught:
         pass
 
 
-@pytest.fixture
-def session():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    sess = znode.open_session(znode.SessionOptions("router", listen=(f"tcp/127.0.0.1:{port}",)))
-    yield sess
-    sess.close()
-
-
 def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0, snapshot_every=0):
     keys = Keys("clock")
     node = WorldNode(
@@ -63,6 +50,18 @@ def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0, s
         node._handle(("alive", zenoh.SampleKind.PUT, keys.agent_alive(agent_id, robots)))
         node.members[agent_id].publisher = Caught(agent_id, sent)
     return node, keys, sent
+
+
+def catch_traces(node) -> list:
+    """Every trace the node publishes from now on, decoded, in order."""
+    traced = []
+
+    class Pub:
+        def put(self, payload):
+            traced.append(codec.decode(payload, "trace"))
+
+    node._trace_pub = lambda rid: Pub()
+    return traced
 
 
 def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0, evaluation=0):
@@ -82,8 +81,8 @@ def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0, evaluation=0):
     node._advance()
 
 
-def test_isolated_agents_step_on_their_own_at_most_one_tick_ahead(session):
-    node, keys, sent = make_node(session, "isolated", {"a": (0, 1), "b": (2, 3)})
+def test_isolated_agents_step_on_their_own_at_most_one_tick_ahead(router_session):
+    node, keys, sent = make_node(router_session, "isolated", {"a": (0, 1), "b": (2, 3)})
     node._advance()
     assert sorted(sent) == [("a", 0), ("b", 0)]
     sent.clear()
@@ -102,8 +101,8 @@ def test_isolated_agents_step_on_their_own_at_most_one_tick_ahead(session):
     assert np.allclose(shard_b.trans[node.members["b"].index], 1.0)
 
 
-def test_a_shared_arena_waits_for_every_agent(session):
-    node, keys, sent = make_node(session, "shared", {"a": (0,), "b": (1,)})
+def test_a_shared_arena_waits_for_every_agent(router_session):
+    node, keys, sent = make_node(router_session, "shared", {"a": (0,), "b": (1,)})
     node._advance()
     sent.clear()
     act(node, keys, "a", 0)
@@ -113,9 +112,9 @@ def test_a_shared_arena_waits_for_every_agent(session):
     assert node.tick == 1 and node.members["a"].shard is node.members["b"].shard
 
 
-def test_small_agents_of_an_isolated_arena_share_a_shard(session):
+def test_small_agents_of_an_isolated_arena_share_a_shard(router_session):
     node, keys, sent = make_node(
-        session, "isolated", {"a": (0,), "b": (1,), "c": (2, 3, 4)}, own_shard_robots=3
+        router_session, "isolated", {"a": (0,), "b": (1,), "c": (2, 3, 4)}, own_shard_robots=3
     )
     a, b, c = (node.members[x] for x in "abc")
     assert a.shard is b.shard and c.shard is not a.shard
@@ -128,8 +127,10 @@ def test_small_agents_of_an_isolated_arena_share_a_shard(session):
     assert sorted(sent[1:]) == [("a", 1), ("b", 1)]
 
 
-def test_an_agent_that_misses_its_act_is_left_out_probed_and_taken_back(session):
-    node, keys, sent = make_node(session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5)
+def test_an_agent_that_misses_its_act_is_left_out_probed_and_taken_back(router_session):
+    node, keys, sent = make_node(
+        router_session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5
+    )
     node._advance()
     act(node, keys, "b", 0)
     sent.clear()
@@ -152,8 +153,8 @@ def test_an_agent_that_misses_its_act_is_left_out_probed_and_taken_back(session)
     assert node.drops.counts == {}
 
 
-def test_an_agent_that_leaves_releases_the_barrier(session):
-    node, keys, sent = make_node(session, "isolated", {"a": (0,), "b": (1,)})
+def test_an_agent_that_leaves_releases_the_barrier(router_session):
+    node, keys, sent = make_node(router_session, "isolated", {"a": (0,), "b": (1,)})
     node._advance()
     act(node, keys, "a", 0)
     act(node, keys, "a", 1)
@@ -163,15 +164,9 @@ def test_an_agent_that_leaves_releases_the_barrier(session):
     assert sent == [("a", 2)] and node.tick == 2  # a stepped ticks 0 and 1
 
 
-def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(session):
-    node, keys, _ = make_node(session, "isolated", {"a": (0,), "b": (1,)})
-    traced = []
-
-    class Pub:
-        def put(self, payload):
-            traced.append(codec.decode(payload, "trace"))
-
-    node._trace_pub = lambda rid: Pub()
+def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(router_session):
+    node, keys, _ = make_node(router_session, "isolated", {"a": (0,), "b": (1,)})
+    traced = catch_traces(node)
     node._advance()
     for t in range(STEPS):
         act(node, keys, "a", t, step=t)
@@ -184,15 +179,11 @@ def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(session):
         assert np.allclose(m.shard.world.xy[m.index], start)
 
 
-def test_an_evaluation_whose_last_act_came_too_late_still_ends_once(session):
-    node, keys, sent = make_node(session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5)
-    traced = []
-
-    class Pub:
-        def put(self, payload):
-            traced.append(codec.decode(payload, "trace"))
-
-    node._trace_pub = lambda rid: Pub()
+def test_an_evaluation_whose_last_act_came_too_late_still_ends_once(router_session):
+    node, keys, sent = make_node(
+        router_session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5
+    )
+    traced = catch_traces(node)
     node._advance()
     for t in range(STEPS - 1):
         act(node, keys, "a", t, step=t)
@@ -218,20 +209,18 @@ def test_an_evaluation_whose_last_act_came_too_late_still_ends_once(session):
     assert a.shard.tick == tick + 2 and len(traced) == 2
 
 
-def test_a_trace_the_observer_leaves_unconfirmed_is_sent_again_until_confirmed(session):
-    node, keys, _ = make_node(session, "shared", {"a": (0,)})
-    traced = []
+def test_a_trace_the_observer_leaves_unconfirmed_is_sent_again_until_confirmed(router_session):
+    node, keys, _ = make_node(router_session, "shared", {"a": (0,)})
+    traced = catch_traces(node)
 
-    class Pub:
-        def put(self, payload):
-            traced.append(codec.decode(payload, "trace").evaluation)
+    def evaluations():
+        return [tr.evaluation for tr in traced]
 
-    node._trace_pub = lambda rid: Pub()
     node._history = Pending(10, resend_after_s=0.05, resend_max_s=0.05)
     node._advance()
     for t in range(STEPS):
         act(node, keys, "a", t, step=t)
-    assert traced == [0]
+    assert evaluations() == [0]
 
     def one_second_later():
         time.sleep(0.06)
@@ -239,25 +228,25 @@ def test_a_trace_the_observer_leaves_unconfirmed_is_sent_again_until_confirmed(s
         node._each_second()
 
     one_second_later()
-    assert traced == [0]  # no observer there: it gets every trace when it comes
+    assert evaluations() == [0]  # no observer there: it gets every trace when it comes
     node._handle(("observer", True))
-    assert traced == [0, 0]
+    assert evaluations() == [0, 0]
     one_second_later()
-    assert traced == [0, 0, 0]  # it is there, and lacks it: lost on the way, it seems
+    assert evaluations() == [0, 0, 0]  # it is there, and lacks it: lost on the way, it seems
     node._handle(("progress", "", codec.encode(ObserverProgress({0: 1}))))
     one_second_later()
-    assert traced == [0, 0, 0]  # written: no more
+    assert evaluations() == [0, 0, 0]  # written: no more
     node._handle(("observer", True))  # a restarted observer's token, before its old one goes
     node._handle(("observer", False))
     for t in range(STEPS, 2 * STEPS):
         act(node, keys, "a", t, step=t - STEPS, evaluation=1)
-    assert traced == [0, 0, 0, 1]
+    assert evaluations() == [0, 0, 0, 1]
     one_second_later()
-    assert traced == [0, 0, 0, 1, 1]  # an observer is there still
+    assert evaluations() == [0, 0, 0, 1, 1]  # an observer is there still
 
 
-def test_snapshots_hold_every_robot_after_the_same_tick_though_shards_run_ahead(session):
-    node, keys, _ = make_node(session, "isolated", {"a": (0,), "b": (1,)}, snapshot_every=1)
+def test_snapshots_hold_every_robot_after_the_same_tick_though_shards_run_ahead(router_session):
+    node, keys, _ = make_node(router_session, "isolated", {"a": (0,), "b": (1,)}, snapshot_every=1)
     after: dict[tuple[int, int], np.ndarray] = {}  # (robot, tick) -> position after that step
     for m in node.members.values():
         shard, original = m.shard, m.shard.step
