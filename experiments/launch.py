@@ -32,12 +32,14 @@ from tqdm import tqdm
 
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table
+from experiments.secure import GRANTS_FILE, check_secret_modes
 from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
 from swarm_protocol.files import EXIT_WRITE_FAILED, die_with_parent, write_atomic
-from swarm_protocol.keys import Keys
+from swarm_protocol.grants import Grants
+from swarm_protocol.keys import Keys, agent_plan
 from swarm_protocol.messages import ObserverProgress
 
 EXTRA_TABLES = ("swarm", "meta")
@@ -112,7 +114,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="DIR",
         help="TLS + passwords + access control from DIR (python -m experiments "
-        "secure N --out DIR); one robot per agent",
+        "secure N [--robots-per-agent K] --out DIR)",
     )
     p.set_defaults(run=run)
 
@@ -247,22 +249,37 @@ def stop_all(children: list[Child], grace_s: float = 10.0) -> None:
             c.proc.wait(timeout=10)
 
 
+def check_secure(secure: Path, plan: dict[str, tuple[int, ...]]) -> str:
+    """Refuse a secured deployment that cannot run this swarm safely, before anything starts:
+    returns the endpoint its agents connect to."""
+    if not (secure / "world.json5").exists():
+        raise ConfigError(
+            f"{secure}: no world.json5 (make one with python -m experiments "
+            f"secure N --out {secure})"
+        )
+    check_secret_modes(secure)
+    grants = Grants.load(secure / GRANTS_FILE)
+    for agent_id, robots in plan.items():
+        if tuple(grants.agents.get(agent_id, ())) != robots:
+            granted = list(grants.agents.get(agent_id, ()))
+            raise ConfigError(
+                f"{secure} grants {agent_id} robots {granted}, this run gives it "
+                f"{list(robots)}: make the deployment for this swarm with python -m "
+                f"experiments secure N --robots-per-agent {len(robots)} --out {secure}"
+            )
+    return (secure / "endpoint.txt").read_text().strip()
+
+
 def run(args: argparse.Namespace) -> int:
     cfg, swarm = resolve(args)
+    k, n = swarm["robots_per_agent"], swarm["agents"]
+    plan = agent_plan(n, k)
+    secure = args.secure
+    endpoint = check_secure(secure, plan) if secure is not None else None
     out = args.out or Path("runs") / time.strftime("swarm-%Y%m%d-%H%M%S")
     resumed = prepare(out, cfg, swarm, args.force)
     run_id = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in out.name)[:64]
-    secure = args.secure
-    if secure is not None:
-        if not (secure / "world.json5").exists():
-            raise ConfigError(
-                f"{secure}: no world.json5 (make one with python -m experiments "
-                f"secure N --out {secure})"
-            )
-        if swarm["robots_per_agent"] != 1:
-            raise ConfigError("--secure gives each agent one robot's credentials: use K = 1")
-        endpoint = (secure / "endpoint.txt").read_text().strip()
-    else:
+    if endpoint is None:
         endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
 
     def zenoh_args(user: str, role: str) -> list[str]:
@@ -273,7 +290,6 @@ def run(args: argparse.Namespace) -> int:
 
     py = sys.executable
     config = str(out / "config.toml")
-    k, n = swarm["robots_per_agent"], swarm["agents"]
     logs = out / "logs"
     uses_position = FITNESSES[swarm["fitness"]][0].uses_position
     world_cmd = [
@@ -293,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
         *zenoh_args("world", "router"),
         *(["--send-position"] if uses_position else []),
         *(["--own-shard-robots", str(args.own_shard_robots)] if args.own_shard_robots else []),
+        *(["--grants", str(secure / GRANTS_FILE)] if secure is not None else []),
     ]
     # the robots begin together, however long each agent takes to load; a restarted world
     # goes on with whoever is there
@@ -318,7 +335,7 @@ def run(args: argparse.Namespace) -> int:
     )
     agents = [
         Child(
-            f"agent-{i * k}",
+            agent_id,
             [
                 py,
                 "-m",
@@ -326,9 +343,9 @@ def run(args: argparse.Namespace) -> int:
                 "--run-id",
                 run_id,
                 "--robot-id",
-                str(i * k),
+                str(robots[0]),
                 "--robots",
-                str(k),
+                str(len(robots)),
                 "--fitness",
                 swarm["fitness"],
                 "--config",
@@ -337,11 +354,13 @@ def run(args: argparse.Namespace) -> int:
                 str(out / "checkpoints"),
                 "--observer-wait",
                 str(args.observer_wait),
-                *zenoh_args(f"agent-{i * k}", "client"),
+                "--agent-id",
+                agent_id,
+                *zenoh_args(agent_id, "client"),
             ],
-            logs / f"agent-{i * k}.log",
+            logs / f"{agent_id}.log",
         )
-        for i in range(n)
+        for agent_id, robots in plan.items()
     ]
     children = [world, observer, *agents]
 

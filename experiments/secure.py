@@ -1,33 +1,45 @@
-"""``python -m experiments secure N --out DIR``: a secured Zenoh deployment for N robots.
+"""``python -m experiments secure N --out DIR``: a secured Zenoh deployment for N agents.
 
-Writes, for one agent per robot:
+Writes, for N agents of K robots each (``--robots-per-agent``; agent i is ``agent-<iK>``
+hosting robots ``iK .. iK + K - 1``, as the launcher names them):
 
 - ``credentials.txt``: the router's user/password dictionary (``user:password`` lines, random
   passwords) for ``world``, ``observer``, ``monitor`` (the launcher's status reader) and
-  ``agent-<i>``;
+  every agent;
 - ``world.json5`` (the router: TLS listener, user/password authentication, the access-control
   list) and ``agent-<i>.json5``, ``observer.json5``, ``monitor.json5`` (clients: TLS with the CA,
   their own credentials);
+- ``agents.json``: which robots each agent may host (`swarm_protocol.grants`), for the world
+  server's own check (``--grants``) and the launcher;
+- ``endpoint.txt``: where the agents connect;
 - with ``--test-certs``, a throwaway CA and server certificate made with openssl (IP SAN for
-  the host), for tests and trials only.
+  the host) in ``certs/``, for tests and trials only.
 
-The access-control list denies by default. Agent i may publish only on its own act, eval and
-sms keys and declare only its own liveliness token; it may subscribe to its own sense key,
-the sms tables and the observer's token. Only the world publishes senses (the world is the
-router: its messages leave through the egress rules of the clients they reach). The
-observer and the monitor only read. See the README's "Operations" section for deploying with
-real certificates.
+Every file that holds a password or a private key is created with mode 600 (never wider, not
+even for a moment), and the launcher refuses a secured run whose secret files are readable by
+group or others (`check_secret_modes`).
+
+The access-control list denies by default. An agent may declare exactly one liveliness token,
+the one naming its own robots, publish only on its own act key and its robots' eval and sms
+keys, and receive only its own senses, the sms tables and the observer's progress. Only the
+world publishes senses (the world is the router: its messages leave through the egress rules
+of the clients they reach). The observer and the monitor only read. The README's security
+section gives the threat model.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import secrets
+import stat
 import subprocess
 from pathlib import Path
 
 from swarm_protocol.errors import ConfigError
+from swarm_protocol.grants import Grants
+from swarm_protocol.keys import agent_plan
 
 ALL = [
     "put",
@@ -40,6 +52,7 @@ ALL = [
     "declare_liveliness_subscriber",
     "liveliness_query",
 ]
+GRANTS_FILE = "agents.json"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -49,7 +62,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("robots", type=int, help="N: agents agent-0 .. agent-(N-1), one robot each")
+    p.add_argument("agents", type=int, help="N, the number of agents (agent-0, agent-K, ...)")
+    p.add_argument(
+        "--robots-per-agent", type=int, default=1, metavar="K", help="robots each agent hosts"
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--host", default="127.0.0.1", help="the world server's address")
     p.add_argument("--port", type=int, default=7447)
@@ -74,7 +90,48 @@ def rule(rule_id: str, messages: list[str], flows: list[str], keys: list[str]) -
     }
 
 
-def access_control(robots: int) -> dict:
+def agent_rules(agent_id: str, robots: tuple[int, ...]) -> list[dict]:
+    """What `agent_id`'s credentials may do, and nothing more."""
+    a = agent_id
+    ids = ",".join(str(r) for r in robots)
+    own = [f"swarm/*/agent/{a}/act"]
+    for r in robots:
+        own += [f"swarm/*/robot/{r}/eval", f"swarm/*/robot/{r}/sms"]
+    return [
+        rule(f"{a}-publish", ["put"], ["ingress"], own),
+        # a client's publisher sends only once told that someone subscribes; the world and
+        # the observer subscribe with wildcards, whose declarations flow out to the agent
+        rule(
+            f"{a}-publish-interest",
+            ["declare_subscriber"],
+            ["egress"],
+            ["swarm/*/agent/*/act", "swarm/*/robot/*/eval", "swarm/*/robot/*/sms"],
+        ),
+        # exactly its own token: the world takes the robot ids an agent hosts from it
+        rule(f"{a}-token", ["liveliness_token"], ["ingress"], [f"swarm/*/alive/agent/{a}/{ids}"]),
+        rule(
+            f"{a}-subscribe",
+            ["declare_subscriber"],
+            ["ingress"],
+            [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
+        ),
+        rule(
+            f"{a}-watch",
+            ["declare_liveliness_subscriber"],
+            ["ingress"],
+            ["swarm/*/alive/observer"],
+        ),
+        rule(
+            f"{a}-receive",
+            ["put"],
+            ["egress"],
+            [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
+        ),
+        rule(f"{a}-receive-token", ["liveliness_token"], ["egress"], ["swarm/*/alive/observer"]),
+    ]
+
+
+def access_control(plan: dict[str, tuple[int, ...]]) -> dict:
     rules = [
         rule("world", ALL, ["ingress", "egress"], ["swarm/**"]),
         rule(
@@ -113,65 +170,11 @@ def access_control(robots: int) -> dict:
         },
         {"id": "monitor", "rules": ["read-all", "receive-all"], "subjects": ["monitor"]},
     ]
-    for i in range(robots):
-        a = f"agent-{i}"
-        rules += [
-            rule(
-                f"{a}-publish",
-                ["put"],
-                ["ingress"],
-                [f"swarm/*/agent/{a}/act", f"swarm/*/robot/{i}/eval", f"swarm/*/robot/{i}/sms"],
-            ),
-            # a client's publisher sends only once told that someone subscribes; the world and
-            # the observer subscribe with wildcards, whose declarations flow out to the agent
-            rule(
-                f"{a}-publish-interest",
-                ["declare_subscriber"],
-                ["egress"],
-                ["swarm/*/agent/*/act", "swarm/*/robot/*/eval", "swarm/*/robot/*/sms"],
-            ),
-            rule(f"{a}-token", ["liveliness_token"], ["ingress"], [f"swarm/*/alive/agent/{a}/**"]),
-            rule(
-                f"{a}-subscribe",
-                ["declare_subscriber"],
-                ["ingress"],
-                [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
-            ),
-            rule(
-                f"{a}-watch",
-                ["declare_liveliness_subscriber"],
-                ["ingress"],
-                ["swarm/*/alive/observer"],
-            ),
-            rule(
-                f"{a}-receive",
-                ["put"],
-                ["egress"],
-                [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
-            ),
-            rule(
-                f"{a}-receive-token", ["liveliness_token"], ["egress"], ["swarm/*/alive/observer"]
-            ),
-        ]
+    for a, robots in plan.items():
+        own = agent_rules(a, robots)
+        rules += own
         subjects.append({"id": a, "usernames": [a]})
-        policies.append(
-            {
-                "id": a,
-                "subjects": [a],
-                "rules": [
-                    f"{a}-{s}"
-                    for s in (
-                        "publish",
-                        "publish-interest",
-                        "token",
-                        "subscribe",
-                        "watch",
-                        "receive",
-                        "receive-token",
-                    )
-                ],
-            }
-        )
+        policies.append({"id": a, "subjects": [a], "rules": [r["id"] for r in own]})
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -181,9 +184,19 @@ def access_control(robots: int) -> dict:
     }
 
 
+def write_secret(path: Path, text: str) -> None:
+    """Write `text` to `path` with mode 600 from the moment the file exists (no window in
+    which another local user could open it), and 600 if it existed with a wider mode."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        os.fchmod(fh.fileno(), 0o600)
+        fh.write(text)
+
+
 def make_test_certs(directory: Path, host: str) -> tuple[Path, Path, Path]:
     """A throwaway CA and a v3 server certificate for `host` (IP SAN), via openssl."""
     directory.mkdir(parents=True, exist_ok=True)
+    directory.chmod(0o700)
     ca_key, ca, key, csr, cert = (
         directory / n for n in ("ca.key", "ca.pem", "server.key", "server.csr", "server.pem")
     )
@@ -194,64 +207,45 @@ def make_test_certs(directory: Path, host: str) -> tuple[Path, Path, Path]:
     )
 
     def ssl(*args: str) -> None:
-        subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
+        # umask 077: openssl creates the private keys without group or other bits
+        subprocess.run(
+            ["openssl", *args],
+            check=True,
+            capture_output=True,
+            timeout=60,
+            preexec_fn=lambda: os.umask(0o077),
+        )
 
-    ssl(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        str(ca_key),
-        "-out",
-        str(ca),
-        "-days",
-        "30",
-        "-subj",
-        "/CN=curiosity-swarm test CA",
-    )
-    ssl(
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        str(key),
-        "-out",
-        str(csr),
-        "-subj",
-        "/CN=world",
-    )
-    ssl(
-        "x509",
-        "-req",
-        "-in",
-        str(csr),
-        "-CA",
-        str(ca),
-        "-CAkey",
-        str(ca_key),
-        "-CAcreateserial",
-        "-out",
-        str(cert),
-        "-days",
-        "30",
-        "-extfile",
-        str(ext),
-    )
+    subject = "/CN=curiosity-swarm test CA"
+    ssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(ca_key), "-out", str(ca),
+        "-days", "30", "-subj", subject)  # fmt: skip
+    ssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out", str(csr),
+        "-subj", "/CN=world")  # fmt: skip
+    ssl("x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca_key),
+        "-CAcreateserial", "-out", str(cert), "-days", "30", "-extfile", str(ext))  # fmt: skip
+    for private in (ca_key, key):
+        private.chmod(0o600)
+    for public in (ca, cert):
+        public.chmod(0o644)
     return ca, cert, key
 
 
 def write(
-    out: Path, robots: int, *, host: str, port: int, ca: Path, cert: Path, key: Path
+    out: Path,
+    plan: dict[str, tuple[int, ...]],
+    *,
+    host: str,
+    port: int,
+    ca: Path,
+    cert: Path,
+    key: Path,
 ) -> dict[str, Path]:
+    """Write the deployment for the agents of `plan` (agent id -> its robots)."""
     out.mkdir(parents=True, exist_ok=True)
-    users = ["world", "observer", "monitor", *(f"agent-{i}" for i in range(robots))]
+    users = ["world", "observer", "monitor", *plan]
     passwords = {u: secrets.token_urlsafe(18) for u in users}
     creds = out / "credentials.txt"
-    creds.write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()))
-    creds.chmod(0o600)
+    write_secret(creds, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
     endpoint = f"tls/{host}:{port}"
     common = {
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
@@ -265,7 +259,7 @@ def write(
         "mode": "router",
         "listen": {"endpoints": [endpoint]},
         "connect": {"endpoints": []},
-        "access_control": access_control(robots),
+        "access_control": access_control(plan),
     }
     world["transport"] = {
         **common["transport"],
@@ -285,7 +279,7 @@ def write(
         },
     }
     paths = {"world": out / "world.json5"}
-    paths["world"].write_text(json.dumps(world, indent=2))
+    write_secret(paths["world"], json.dumps(world, indent=2))
     for user in users[1:]:
         client = {
             **common,
@@ -299,21 +293,60 @@ def write(
             "link": {"tls": {"root_ca_certificate": str(ca.resolve())}},
         }
         paths[user] = out / f"{user}.json5"
-        paths[user].write_text(json.dumps(client, indent=2))
-        paths[user].chmod(0o600)
+        write_secret(paths[user], json.dumps(client, indent=2))
+    k = len(next(iter(plan.values())))
+    (out / GRANTS_FILE).write_text(Grants(plan, k).to_json() + "\n")
     (out / "endpoint.txt").write_text(endpoint + "\n")
     return paths
 
 
+def secret_files(directory: Path) -> list[Path]:
+    """The files of a deployment directory that hold a password or a private key: the
+    credentials, every zenoh config (each holds its user's password), the private keys under
+    it and the router's private key wherever world.json5 points."""
+    directory = Path(directory)
+    found = [directory / "credentials.txt", *sorted(directory.glob("*.json5"))]
+    found += sorted(directory.glob("**/*.key"))
+    world = directory / "world.json5"
+    if world.exists():
+        try:
+            tls = json.loads(world.read_text())["transport"]["link"]["tls"]
+            found.append(Path(tls["listen_private_key"]))
+        except (ValueError, KeyError, TypeError):
+            pass  # not one of ours: the router will say what it thinks of it
+    unique = dict.fromkeys(p.resolve() for p in found if p.exists())
+    return list(unique)
+
+
+def check_secret_modes(directory: Path) -> None:
+    """Refuse a deployment whose secret files group or others may read (or write)."""
+    for path in secret_files(directory):
+        check_private(path)
+
+
+def check_private(path: Path) -> None:
+    mode = stat.S_IMODE(Path(path).stat().st_mode)
+    if mode & 0o077:
+        raise ConfigError(
+            f"{path} holds a password or a private key but has mode {mode:03o}: group or "
+            f"others can read it. Restrict it (chmod 600 {path}) before a secured run."
+        )
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.robots < 1:
-        raise ConfigError("N must be >= 1")
+    if args.agents < 1 or args.robots_per_agent < 1:
+        raise ConfigError("N and --robots-per-agent must be >= 1")
+    plan = agent_plan(args.agents, args.robots_per_agent)
     if args.test_certs:
         ca, cert, key = make_test_certs(args.out / "certs", args.host)
     elif args.ca and args.cert and args.key:
         ca, cert, key = args.ca, args.cert, args.key
+        for given in (ca, cert, key):
+            if not given.is_file():
+                raise ConfigError(f"{given}: no such file")
+        check_private(key)  # the launcher would refuse it later: say so now
     else:
         raise ConfigError("give --ca, --cert and --key (PEM files), or --test-certs")
-    paths = write(args.out, args.robots, host=args.host, port=args.port, ca=ca, cert=cert, key=key)
-    print(f"wrote {len(paths)} zenoh configs and credentials.txt in {args.out}")
+    paths = write(args.out, plan, host=args.host, port=args.port, ca=ca, cert=cert, key=key)
+    print(f"wrote {len(paths)} zenoh configs, credentials.txt and {GRANTS_FILE} in {args.out}")
     return 0

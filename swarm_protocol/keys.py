@@ -48,6 +48,21 @@ def check_robot_id(value: object) -> int:
     return value
 
 
+def agent_id_of(first_robot: int) -> str:
+    """The default id of the agent whose first hosted robot is `first_robot`."""
+    return f"agent-{check_robot_id(first_robot)}"
+
+
+def agent_plan(agents: int, robots_per_agent: int) -> dict[str, tuple[int, ...]]:
+    """The agents of a launched run and the robots each hosts: agent i of K robots is
+    ``agent-<i K>`` with robots ``i K .. i K + K - 1`` (the launcher's and the secured
+    deployment's one rule)."""
+    if agents < 1 or robots_per_agent < 1:
+        raise ValueError(f"need >= 1 agent of >= 1 robot, got {agents} x {robots_per_agent}")
+    k = robots_per_agent
+    return {agent_id_of(i * k): tuple(range(i * k, (i + 1) * k)) for i in range(agents)}
+
+
 @dataclass(frozen=True)
 class Keys:
     """The keys of one run."""

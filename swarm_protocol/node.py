@@ -125,7 +125,10 @@ def open_session(opts: SessionOptions) -> zenoh.Session:
     try:
         return zenoh.open(build_config(opts))
     except zenoh.ZError as exc:
-        where = ", ".join(opts.listen or opts.connect or (DEFAULT_ENDPOINT,))
+        if opts.listen or opts.connect or opts.config_file is None:
+            where = "on " + ", ".join(opts.listen or opts.connect or (DEFAULT_ENDPOINT,))
+        else:
+            where = f"with {opts.config_file}"
         raise ConnectionError(
-            f"zenoh could not open a {opts.role} session on {where}: {exc}"
+            f"zenoh could not open a {opts.role} session {where}: {exc}"
         ) from None

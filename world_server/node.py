@@ -49,6 +49,7 @@ from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.errors import MessageError, SwarmError
+from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
     Act,
@@ -134,11 +135,14 @@ class WorldNode:
         start_robots: int = 0,
         start_timeout_s: float = 60.0,
         own_shard_robots: int = OWN_SHARD_ROBOTS,
+        grants: Grants | None = None,
     ) -> None:
         """`world`: the shared arena's World, or in an isolated arena the empty World whose
         settings the shards' Worlds copy. In an isolated arena an agent of at least
-        `own_shard_robots` robots gets a shard of its own; smaller ones share one."""
+        `own_shard_robots` robots gets a shard of its own; smaller ones share one. With
+        `grants`, an agent joins only with robots it was granted."""
         self.session, self.keys, self.world, self.run = session, keys, world, run
+        self.grants = grants
         self.start_robots, self.start_timeout_s = start_robots, start_timeout_s
         self.clock, self.rate_hz, self.act_timeout_s = clock, rate_hz, act_timeout_s
         self.send_position = send_position
@@ -215,6 +219,16 @@ class WorldNode:
             agent_id, robots = self.keys.parse_agent_alive(key)
         except MessageError as err:
             self.drops.add(err)
+            return
+        if self.grants is not None and not self.grants.covers(agent_id, robots):
+            # the router's access list should have refused this token: never join it
+            self.drops.add(
+                MessageError(
+                    "robot-not-granted",
+                    f"{agent_id} claims robots {list(robots)}; its grants cover "
+                    f"{list(self.grants.agents.get(agent_id, ()))}",
+                )
+            )
             return
         if agent_id in self.members:
             self._leave(agent_id)  # a restarted agent: place its robots again
@@ -671,6 +685,13 @@ def main(argv: list[str] | None = None) -> int:
         help="isolated arena: an agent of this many robots or more is stepped on its own, "
         "as soon as its act is in (default %(default)s)",
     )
+    p.add_argument(
+        "--grants",
+        type=Path,
+        default=None,
+        metavar="AGENTS.json",
+        help="a secured deployment's agents.json: an agent joins only with its granted robots",
+    )
     args = p.parse_args(argv)
     if args.own_shard_robots < 1:
         p.error(f"--own-shard-robots must be >= 1, got {args.own_shard_robots}")
@@ -692,6 +713,7 @@ def main(argv: list[str] | None = None) -> int:
                 world_cfg.physics,
             )
         world = World.from_config(world_cfg, robot)
+        grants = Grants.load(args.grants) if args.grants else None
         keys = Keys(args.run_id)
         session = znode.open_session(znode.options_from_args(args, role="router"))
     except (SwarmError, ValueError, ConnectionError) as exc:
@@ -713,6 +735,7 @@ def main(argv: list[str] | None = None) -> int:
             start_robots=args.start_robots,
             start_timeout_s=args.start_timeout,
             own_shard_robots=args.own_shard_robots,
+            grants=grants,
         )
 
         def stop(signum: int, frame: object) -> None:
