@@ -1,7 +1,8 @@
-"""The paper's experiment in one process, its report, the swarm launcher and the benchmarks.
+"""The paper's experiment in one process, and the command line of the whole project.
 
-`runner` steps many runs per tick with the same `World` and agent cores as the networked
+`runner` steps many runs per tick with the same `WorldLoop` and agent cores as the networked
 swarm; `replicate` is the paper's protocol (2 arenas x 4 fitnesses x 11 runs), resumable;
-`report` writes Table 1 beside the paper's, the claims with rank tests, and Fig. 3; `bench`
-measures robot-steps/s.
+`config` composes every component's config; `provenance` records how a run directory was
+made. ``python -m experiments`` (`__main__`) is the command line of every package: replicate,
+report (`analysis`), swarm and secure (`operations`), bench (`benchmarks`).
 """

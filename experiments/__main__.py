@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from experiments import bench, launch, replicate, report, secure
+from analysis import report
+from benchmarks import bench
+from experiments import replicate
+from operations import launch, secure
 from swarm_protocol.errors import SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED
 

@@ -10,9 +10,13 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
+# every package whose version can change a result (numba and llvmlite compile the per-tick
+# loops), or the files that hold it
 PACKAGES = (
     "curiosity-swarm",
     "numpy",
+    "numba",
+    "llvmlite",
     "pymunk",
     "eclipse-zenoh",
     "msgpack",

@@ -22,12 +22,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from experiments.analysis import write_summary
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table, read_sessions, record_session
 from experiments.runner import Job, run_arena
+from observer.summary import write_summary
 from robot_agent.fitness import FITNESSES
 from swarm_protocol.errors import ConfigError
+from swarm_protocol.files import arena_label
 from world_server.arena import load_arena
 
 EXTRA_TABLES = ("experiment", "meta")
@@ -125,8 +126,13 @@ def prepare_directory(out: Path, cfg: ExperimentConfig, experiment: dict, *, for
     return False
 
 
-def partition(jobs: list[Job], workers: int) -> list[list[Job]]:
+def partition(jobs: list[Job], workers: int, *, shared: bool = False) -> list[list[Job]]:
+    """Batches of runs, one process each. In a shared arena a batch's robots share the arena,
+    so the batches are the arenas whatever `workers` says: the results must not depend on
+    how many processes ran them."""
     jobs = sorted(jobs)
+    if shared:
+        return [[j for j in jobs if j.arena == a] for a in dict.fromkeys(j.arena for j in jobs)]
     size = -(-len(jobs) // workers)
     return [jobs[i : i + size] for i in range(0, len(jobs), size)]
 
@@ -169,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     execute(jobs, cfg, out, workers=min(args.workers, len(jobs)))
     wall = time.perf_counter() - start
-    write_summary(out, cfg.metrics)
+    write_summary(out, cfg.metrics, {arena_label(a): a for a in experiment["arenas"]})
     sessions = len(read_sessions(out))
     (out / "wall_time.txt").write_text(
         f"{wall:.1f} s for {len(jobs)} runs in this session"
@@ -187,7 +193,7 @@ def execute(jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int)
     """Run the jobs over `workers` processes with progress bars on stderr."""
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    chunks = partition(jobs, workers)
+    chunks = partition(jobs, workers, shared=cfg.world.mode == "shared")
     procs = [ctx.Process(target=_worker, args=(c, cfg, root, queue), daemon=True) for c in chunks]
     total_evals = len(jobs) * cfg.run.evaluations
     quiet = not sys.stderr.isatty()

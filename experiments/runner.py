@@ -1,49 +1,41 @@
 """The in-process runner: many runs of one arena stepped together, one tick at a time.
 
-It drives the same `World` and `AgentBatch` cores as the networked swarm, in isolated mode
-(every run has its own copy of the arena), with the exchange of the lockstep clock:
+It drives the same cores as the networked swarm, without Zenoh: an `AgentBatch` for the
+robots' brains and a `WorldLoop` for the world's side, exchanging the lockstep clock's
+messages. Per tick:
 
-1. every robot's agent answers the world's sense with an act;
-2. the world steps; the visit tracker records every robot's position;
-3. for robots whose act was the last step of an evaluation, the world's trace of that
-   evaluation is kept and, under protocol ``paper``, the robot is put back at the start;
-4. the next sense carries the readings, the motion achieved and (for novelty) the position;
-   an agent ends an evaluation when it receives the motion of its last step, and its report
-   is written beside the world's trace, followed by the robot's checkpoint.
+1. every robot's agent answers the loop's `Sense` with an act; an agent ends an evaluation
+   when it receives the motion of its last step, and its report meets the loop's trace of
+   that evaluation (`Pairs`): the row is written, then the robot's checkpoint;
+2. the loop takes the acts and steps (it ends evaluations, resets robots under protocol
+   ``paper``, records visits: `world_server.loop`).
 
-Run k of every (arena, fitness) uses `robot_seed(seed, k)`, so runs are independent of how
-they are batched, and a resumed run continues exactly where its checkpoint left it.
+Robots are isolated by default (each in its own copy of the arena, the paper's setting); with
+``[world] mode = "shared"`` the runs of a batch share one arena and sense and touch each
+other, as a shared swarm's robots do. Run k of every (arena, fitness) uses
+`robot_seed(seed, k)`, so runs are independent of how they are batched (when isolated), and
+a resumed run continues exactly where its checkpoint left it: under protocol ``embodied`` the
+checkpoint holds where the robot's next evaluation starts, and the robot is put back there.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from experiments.config import ExperimentConfig
-from observer.results import RunFiles, evaluation_row
+from observer.results import Pairs, RunFiles, evaluation_row
+from observer.summary import Job
 from robot_agent.agent import AgentBatch, robot_seed
 from swarm_protocol import codec
-from swarm_protocol.messages import Sense
 from world_server.arena import load_arena
-from world_server.trace import Trace, VisitTracker, coarsen
+from world_server.loop import WorldLoop
+from world_server.trace import FINE_CELL_UNITS, coarsen
 from world_server.world import World
 
-
-@dataclass(frozen=True, order=True)
-class Job:
-    """One run of the protocol: a fitness in an arena, with run index k."""
-
-    arena: str
-    fitness: str
-    run: int
-
-    def directory(self, root: Path) -> Path:
-        return Path(root) / self.arena / self.fitness / f"run-{self.run:02d}"
-
+__all__ = ["Job", "Progress", "run_arena"]
 
 Progress = Callable[[Job, int, int], None]  # (job, evaluations done, robot-steps done)
 
@@ -59,24 +51,24 @@ def run_arena(
     arena = load_arena(arenas.pop())
     cfg, steps = config, config.run.steps
     world = World(
-        arena,
-        mode="isolated",
-        robot=cfg.robot,
-        sensors=cfg.world.sensors,
+        arena, mode=cfg.world.mode, robot=cfg.robot, sensors=cfg.world.sensors,
         physics=cfg.world.physics,
-    )
+    )  # fmt: skip
+    loop = WorldLoop(
+        world, steps=steps, protocol=cfg.run.protocol,
+        goal_radius_units=cfg.metrics.goal_radius_units,
+    )  # fmt: skip
     k = len(jobs)
-    world.add_robots(k)
-    ids = list(range(k))
+    ids = tuple(range(k))  # a robot's row in the batch, and its start slot in a shared arena
+    slots = loop.add(ids)
     agent = AgentBatch(
-        ids,
+        list(ids),
         [j.fitness for j in jobs],
         [robot_seed(cfg.run.seed, j.run) for j in jobs],
         config=cfg.agent(),
         robot=cfg.robot,
     )
-    tracker = VisitTracker(arena, k, goal_radius_units=cfg.metrics.goal_radius_units)
-    fine, metric = tracker.grid, arena.grid(cfg.metrics.cell_sides[0])
+    fine, metric = arena.grid(FINE_CELL_UNITS), arena.grid(cfg.metrics.cell_sides[0])
     files = [RunFiles(j.directory(root)) for j in jobs]
     embodied = cfg.run.protocol == "embodied"
     for row, f in enumerate(files):
@@ -84,49 +76,37 @@ def run_arena(
         if state is not None:
             saved = codec.unpackb(state)
             agent.set_state(row, saved["agent"])
-            if embodied:
-                world.place([row], np.array([saved["pose"][:2]]), np.array([saved["pose"][2]]))
+            if embodied and saved.get("pose") is not None:
+                loop.place(slots[[row]], np.array([saved["pose"]]))
         if progress is not None:
             progress(jobs[row], done, done * steps)
-    pending: list[Trace | None] = [None] * k
+    pairs = Pairs()
     try:
-        sense = Sense(0, agent.robot_ids, world.sense(), np.zeros(k), np.zeros(k), world.xy)
-        tick = 0
+        sense = loop.sense(slots, ids, tick=loop.tick, position=True)
         while True:
             act, reports = agent.act(sense)
-            for rep in reports:
-                row = rep.robot_id
-                trace = pending[row]
-                pending[row] = None
+            for report in reports:
+                met = pairs.report(report)  # its trace came with the last step
+                assert met is not None, f"no trace for {report}"
+                _, trace = met
+                row = report.robot_id
                 cells = len(coarsen(trace.fine_cells, fine, metric))
+                done = report.evaluation + 1
                 files[row].append(
-                    evaluation_row(
-                        rep, trace, cells_visited=cells, tick=(rep.evaluation + 1) * steps
-                    ),
+                    evaluation_row(report, trace, cells_visited=cells, tick=done * steps),
                     trace.fine_cells,
                 )
-                pose = [trace.end_xy[0], trace.end_xy[1], trace.end_heading_rad]
+                pose = [*trace.end_xy, trace.end_heading_rad] if embodied else None
                 state = codec.packb({"agent": agent.get_state(row), "pose": pose})
-                files[row].checkpoint(rep.evaluation + 1, state)
+                files[row].checkpoint(done, state)
                 if progress is not None:
-                    progress(jobs[row], rep.evaluation + 1, (rep.evaluation + 1) * steps)
+                    progress(jobs[row], done, done * steps)
             if act.done.all():
                 return
-            res = world.step(act.commands)
-            tracker.record(res.xy, res.translation_units)
-            tick += 1
-            readings = res.readings
-            # an AgentBatch steps all its robots together: act.step[0] is every robot's step
-            ends = np.flatnonzero(~act.done) if act.step[0] == steps - 1 else ()
-            if len(ends):
-                for row in ends:
-                    pending[row] = tracker.finish(row, res.xy[row], res.heading_rad[row])
-                if not embodied:
-                    world.reset(ends)
-                    readings = world.sense()
-            sense = Sense(
-                tick, agent.robot_ids, readings, res.translation_units, res.rotation_deg, res.xy
-            )
+            loop.take_act(slots, act)
+            for ended in loop.step():
+                pairs.trace(ended.robot_id, ended.evaluation, ended.trace)
+            sense = loop.sense(slots, ids, tick=loop.tick, position=True)
     finally:
         for f in files:
             f.close()

@@ -1,12 +1,15 @@
 """The observer: subscribes to a run and writes its results and its Rerun recording.
 
 It pairs each evaluation's `EvalReport` (from the agent) with its `TraceMessage` (from the
-world), writes one row per robot and evaluation to ``evaluations.csv`` (duplicates from a
-restarted agent are ignored), logs poses, heat maps and series to ``recording.rrd``, and when
-every expected robot has completed its evaluations (or on SIGINT / SIGTERM) writes
-``summary.json``: patrolling p(l) and goal metrics over the robots, as over the runs of the
-in-process experiment. A restarted observer continues the same files and records into
-``recording-2.rrd`` (Rerun opens both together).
+world), writes one row per evaluation to the robot's run directory,
+``<arena>/<fitness>/run-<NN>/evaluations.csv`` with its visits, the layout of an in-process
+experiment (duplicates from a restarted agent are ignored), logs poses, heat maps and series
+to ``recording.rrd``, and when every expected robot has completed its evaluations (or on
+SIGINT / SIGTERM) writes the run's summary with the in-process experiment's own function
+(`observer.summary`: ``summary.csv``, ``per_run.csv``, the combined ``evaluations.csv``)
+and ``summary.json`` (patrolling p(l) and goal metrics over the robots, dropped messages).
+A restarted observer continues the same files and records into ``recording-2.rrd`` (Rerun
+opens both together).
 """
 
 from __future__ import annotations
@@ -23,22 +26,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from observer.metrics import (
-    SELECTIONS,
-    MetricsConfig,
-    goal_stats,
-    mean_std,
-    patrolling,
-    select,
-    visit_counts,
-)
+from observer.metrics import MetricsConfig, goal_stats
 from observer.recorder import Recorder
-from observer.results import SwarmResults, evaluation_row
+from observer.results import Pairs, RunTable, evaluation_row
+from observer.summary import Job, discover_jobs, write_summary
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import RunConfig, load_sections
-from swarm_protocol.errors import MessageError, SwarmError
-from swarm_protocol.files import EXIT_WRITE_FAILED
+from swarm_protocol.config import RunConfig, load_sections, load_toml
+from swarm_protocol.drops import Drops
+from swarm_protocol.errors import ConfigError, MessageError, SwarmError
+from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import EvalReport, ObserverProgress, TraceMessage
 from world_server.arena import load_arena
@@ -54,7 +51,8 @@ class ObserverNode:
         session: zenoh.Session,
         keys: Keys,
         out: Path,
-        arena_name: str,
+        arena: str,
+        fitness: str,
         metrics: MetricsConfig,
         *,
         robots: int,
@@ -62,42 +60,33 @@ class ObserverNode:
         pose_every: int = 10,
     ) -> None:
         self.keys, self.out = keys, Path(out)
-        self.arena = load_arena(arena_name)
+        self.arena_spec, self.fitness = arena, fitness
+        self.arena = load_arena(arena)
         self.metrics = metrics
         self.expected = robots * evaluations
         self.robots, self.evaluations = robots, evaluations
         self.fine = self.arena.grid(FINE_CELL_UNITS)
         self.grid = self.arena.grid(metrics.cell_sides[0])
-        self.results = SwarmResults(self.out)
         n = 1
         path = self.out / "recording.rrd"
         while path.exists():
             n += 1
             path = self.out / f"recording-{n}.rrd"
         self.recorder = Recorder(path, self.arena, self.grid, pose_every=pose_every)
+        self.tables: dict[int, RunTable] = {}
+        self.written: set[tuple[int, int]] = set()
+        # per robot, n such that its evaluations 0..n-1 are all written (what agents and
+        # world are told each second)
+        self._prefix: dict[int, int] = {}
         # a restarted observer: its new recording starts with the series and the heat map of
         # every row already written, so the newest file alone tells the whole story so far
-        for row in self.results.rows():
-            self.recorder.log_evaluation(
-                robot_id=int(row["robot_id"]),
-                evaluation=int(row["evaluation"]),
-                tick=int(row["tick"]),
-                fitness=float(row["fitness"]),
-                sigma=float(row["sigma"]),
-                sms_count=int(row["sms_count"]),
-                restarts=int(row["restarts"]),
-            )
-        # per robot, n such that its evaluations 0..n-1 are all written (what agents and
-        # world are told each second), advanced as rows are written
-        self._prefix: dict[int, int] = {}
-        for rid in sorted({r for r, _ in self.results.written}):
-            self._advance_prefix(rid)
-            for cells in self.results.visits(rid):
-                self.recorder.add_visits(coarsen(cells, self.fine, self.grid))
-        self._heat_dirty = bool(self.results.written)
-        self.reports: dict[tuple[int, int], EvalReport] = {}
-        self.traces: dict[tuple[int, int], TraceMessage] = {}
-        self.drops: dict[str, int] = {}
+        label = arena_label(arena)
+        for job in discover_jobs(self.out):
+            if (job.arena, job.fitness) == (label, fitness):
+                self._resume(job.run)
+        self._heat_dirty = bool(self.written)
+        self.pairs = Pairs()
+        self.drops = Drops(log)
         self.duplicates = 0
         self.world_drops: dict[str, int] = {}
         self.stopping = False
@@ -123,21 +112,44 @@ class ObserverNode:
         # recent traces and reports, so nothing ends while we are away is lost
         self._token = session.liveliness().declare_token(keys.observer_alive)
 
-    def _drop(self, err: MessageError) -> None:
-        if err.kind not in self.drops:
-            log.warning("dropping a bad message (%s): %s", err.kind, err.detail)
-        self.drops[err.kind] = self.drops.get(err.kind, 0) + 1
+    def _table(self, robot_id: int) -> RunTable:
+        table = self.tables.get(robot_id)
+        if table is None:
+            table = self.tables[robot_id] = RunTable(self._job(robot_id).directory(self.out))
+            table.open()
+        return table
+
+    def _job(self, robot_id: int) -> Job:
+        return Job(arena_label(self.arena_spec), self.fitness, robot_id)
+
+    def _resume(self, robot_id: int) -> None:
+        table = self._table(robot_id)
+        data = table.read_table()
+        for i, evaluation in enumerate(data["evaluation"].astype(int)):
+            self.written.add((robot_id, int(evaluation)))
+            self.recorder.log_evaluation(
+                robot_id=robot_id,
+                evaluation=int(evaluation),
+                tick=int(data["tick"][i]),
+                fitness=float(data["fitness"][i]),
+                sigma=float(data["sigma"][i]),
+                sms_count=int(data["sms_count"][i]),
+                restarts=int(data["restarts"][i]),
+            )
+        for cells in table.read_visits():
+            self.recorder.add_visits(coarsen(cells, self.fine, self.grid))
+        self._advance_prefix(robot_id)
 
     @property
     def complete(self) -> bool:
-        return len(self.results.written) >= self.expected
+        return len(self.written) >= self.expected
 
     def _publish_progress(self) -> None:
         self._progress_pub.put(codec.encode(ObserverProgress(dict(self._prefix))))
 
     def _advance_prefix(self, rid: int) -> None:
         n = self._prefix.get(rid, 0)
-        while (rid, n) in self.results.written:
+        while (rid, n) in self.written:
             n += 1
         self._prefix[rid] = n
 
@@ -164,13 +176,11 @@ class ObserverNode:
             if kind == "eval":
                 rid = self.keys.robot_of(key, "eval")
                 rep = codec.decode(payload, "eval", robot_id=rid)
-                self.reports[(rid, rep.evaluation)] = rep
-                self._pair(rid, rep.evaluation)
+                self._write(self.pairs.report(rep))
             elif kind == "trace":
                 rid = self.keys.robot_of(key, "trace")
                 tr = codec.decode(payload, "trace", robot_id=rid)
-                self.traces[(rid, tr.evaluation)] = tr  # a redone evaluation replaces it
-                self._pair(rid, tr.evaluation)
+                self._write(self.pairs.trace(rid, tr.evaluation, tr))
             elif kind == "snapshot":
                 snap = codec.decode(payload, "snapshot")
                 self._last_tick = snap.tick
@@ -178,22 +188,21 @@ class ObserverNode:
             elif kind == "status":
                 self.world_drops = dict(codec.decode(payload, "status").drops)
         except MessageError as err:
-            self._drop(err)
+            self.drops.add(err)
 
-    def _pair(self, rid: int, evaluation: int) -> None:
-        key = (rid, evaluation)
-        if key not in self.reports or key not in self.traces:
+    def _write(self, met: tuple[EvalReport, TraceMessage] | None) -> None:
+        if met is None:
             return
-        rep, tr = self.reports.pop(key), self.traces.pop(key)
-        if key in self.results.written:
+        rep, tr = met
+        rid, evaluation = rep.robot_id, rep.evaluation
+        if (rid, evaluation) in self.written:
             self.duplicates += 1
             return
         cells_metric = coarsen(tr.fine_cells, self.fine, self.grid)
-        row = {
-            "robot_id": rid,
-            **evaluation_row(rep, tr, cells_visited=len(cells_metric), tick=tr.tick),
-        }
-        self.results.append(row, tr.fine_cells)
+        # the world's clock after the evaluation's last step: its age in an uninterrupted run
+        row = evaluation_row(rep, tr, cells_visited=len(cells_metric), tick=tr.tick + 1)
+        self._table(rid).append(row, tr.fine_cells)
+        self.written.add((rid, evaluation))
         self._advance_prefix(rid)
         self.recorder.log_evaluation(
             robot_id=rid,
@@ -214,37 +223,21 @@ class ObserverNode:
             self._heat_dirty = False
 
     def summary(self) -> dict:
-        rows = self.results.rows()
-        by_robot: dict[int, list[dict]] = {}
-        for r in rows:
-            by_robot.setdefault(int(r["robot_id"]), []).append(r)
+        """summary.json: the patrolling rows of summary.csv by cell side, selection and level,
+        the goal per robot, the drops."""
+        for table in self.tables.values():
+            table.close()  # flushed: the summary reads the files
+        label = arena_label(self.arena_spec)
+        _, rows = write_summary(self.out, self.metrics, {label: self.arena_spec})
         patrol: dict = {}
-        arena = self.arena
-        for side in self.metrics.cell_sides:
-            grid = arena.grid(side)
-            per = {sel: {lv: [] for lv in self.metrics.levels} for sel in SELECTIONS}
-            for rid, rrows in sorted(by_robot.items()):
-                order = np.argsort([int(r["evaluation"]) for r in rrows])
-                fitness = np.array([float(rrows[i]["fitness"]) for i in order])
-                visits = self.results.visits(rid)
-                cells = [coarsen(v, self.fine, grid) for v in visits[: len(fitness)]]
-                for sel in SELECTIONS:
-                    idx = select(fitness[: len(cells)], sel, self.metrics.best_count)
-                    counts = visit_counts([cells[i] for i in idx], grid)
-                    for lv, p in patrolling(counts, grid, self.metrics.levels).items():
-                        per[sel][lv].append(p)
-            patrol[f"{side:g}"] = {
-                sel: {str(lv): _mean_std_dict(v) for lv, v in per[sel].items() if v}
-                for sel in SELECTIONS
-            }
+        for r in rows:
+            if (r["arena"], r["fitness"]) != (label, self.fitness):
+                continue
+            by_sel = patrol.setdefault(f"{r['cell']:g}", {}).setdefault(r["selection"], {})
+            by_sel[str(r["l"])] = {"mean": r["mean"], "std": r["std"]}
         goals = {}
-        for rid, rrows in sorted(by_robot.items()):
-            reached = np.array(
-                [
-                    r["goal_reached"] == "1"
-                    for r in sorted(rrows, key=lambda r: int(r["evaluation"]))
-                ]
-            )
+        for rid in sorted(self.tables):
+            reached = self.tables[rid].read_table()["goal_reached"] > 0
             g = goal_stats(reached)
             goals[str(rid)] = {"fraction": g.fraction, "first_evaluation": g.first_evaluation}
         fractions = [g["fraction"] for g in goals.values()]
@@ -252,29 +245,24 @@ class ObserverNode:
             "complete": self.complete,
             "robots_expected": self.robots,
             "evaluations_per_robot": self.evaluations,
-            "rows": len(rows),
-            "robots_seen": sorted(by_robot),
+            "rows": len(self.written),
+            "robots_seen": sorted(self.tables),
             "patrolling_percent": patrol,
             "goal": {
                 "per_robot": goals,
                 "mean_fraction": float(np.mean(fractions)) if fractions else math.nan,
             },
-            "drops": {"observer": self.drops, "world": self.world_drops},
+            "drops": {"observer": self.drops.counts, "world": self.world_drops},
             "duplicates_ignored": self.duplicates,
         }
 
     def close(self) -> None:
         self._publish_progress()  # the finished agents waiting on it may leave
         self._flush_heat()
+        summary = self.summary()
         with open(self.out / "summary.json", "w") as fh:
-            json.dump(self.summary(), fh, indent=2, allow_nan=True)
+            json.dump(summary, fh, indent=2, allow_nan=True)
         self.recorder.close()
-        self.results.close()
-
-
-def _mean_std_dict(values: list[float]) -> dict[str, float]:
-    m, s = mean_std(values)
-    return {"mean": m, "std": s}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -282,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="the run directory")
     p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
     p.add_argument("--robots", type=int, required=True, help="robots expected")
+    p.add_argument(
+        "--fitness", default=None, help="the robots' fitness (default: the config's [swarm] one)"
+    )
     p.add_argument("--pose-every", type=int, default=10, help="ticks between logged poses")
     args = p.parse_args(argv)
     znode.setup_logging(args.log_level, "observer")
@@ -290,6 +281,10 @@ def main(argv: list[str] | None = None) -> int:
             args.config, {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig}
         )
         run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
+        swarm = (load_toml(args.config) if args.config else {}).get("swarm", {})
+        fitness = args.fitness or swarm.get("fitness")
+        if not isinstance(fitness, str):
+            raise ConfigError("which fitness? give --fitness or a config with [swarm] fitness")
         args.out.mkdir(parents=True, exist_ok=True)
         session = znode.open_session(znode.options_from_args(args, role="client"))
     except (SwarmError, ValueError, OSError, ConnectionError) as exc:
@@ -302,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
             Keys(args.run_id),
             args.out,
             arena,
+            fitness,
             metrics,
             robots=args.robots,
             evaluations=run.evaluations,

@@ -1,22 +1,23 @@
-"""Result files of one run (one robot's history), written as the run goes and resumable.
+"""Result files of one robot's run, written as the run goes and resumable, by either shell.
 
-A run directory holds:
+A run directory, ``<root>/<arena>/<fitness>/run-<NN>`` (`swarm_protocol.files.run_directory`:
+robot k of a swarm is run k of an in-process experiment), holds:
 
 - ``evaluations.csv``: one row per evaluation (`COLUMNS`), appended and flushed at each
   evaluation's end, loadable with ``pandas.read_csv``. ``tick`` is the robot's age in steps at
-  the end of the evaluation in an in-process run, the world's tick in a swarm;
+  the end of the evaluation in an in-process run, the world's clock in a swarm (the same in
+  an uninterrupted lockstep run: the world ticks once per step from the start);
 - ``visits.bin`` / ``visits.idx``: the fine-grid cells (`world_server.trace`) each evaluation
   entered, as little-endian uint16 ids, and how many per evaluation (uint32);
-- ``state-<n>.bin``: the robot's checkpoint after its last completed evaluation, the n-th.
-  Each is written to a temporary file, renamed to its own new name (atomic), and only then
-  is the one before it removed, so a reader always finds a whole checkpoint. Renaming to a
-  new name, not over ``state.bin``: ext4 flushes a file renamed over another to disk
-  (``auto_da_alloc``), which took 11-13 ms for the 44 checkpoints of one evaluation of the
-  paper protocol against 2.5-3 ms this way, measured on this project's machine (about 20 s
-  of a worker's 20 minutes). A ``state.bin`` of an older run directory is still read.
+- ``state-<n>.bin``: the robot's checkpoint after its n-th evaluation
+  (`swarm_protocol.files.Checkpoints`), written by the in-process runner, or in a swarm by
+  the robot's agent (in a directory of the same layout on the agent's host).
 
-The checkpoint is the authority: on resume the other files are cut back to the evaluations it
-covers, so a crash loses at most the evaluation in flight and never leaves a torn row.
+`RunTable` is the table and the visits (the observer's part in a swarm), `RunFiles` the table
+with the checkpoints (the in-process runner's, where the checkpoint is the authority: on
+resume the table is cut back to the evaluations it covers, so a crash loses at most the
+evaluation in flight and never leaves a torn row). Writes go cells first, then their count,
+then the row, so whatever a crash cuts short, every row read back has its visits.
 """
 
 from __future__ import annotations
@@ -25,15 +26,13 @@ import csv
 import io
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swarm_protocol.files import write_atomic
+from swarm_protocol.files import Checkpoints
 
-_MAGIC = b"CSW1"
 COLUMNS = (
     "evaluation",
     "fitness",
@@ -106,91 +105,65 @@ def truncate_csv(path: Path, rows: int, header: str) -> None:
     path.write_bytes(b"\n".join(keep) + b"\n")
 
 
-@dataclass
-class RunFiles:
-    """The files of one run directory."""
+class RunTable:
+    """``evaluations.csv`` and the visits of one run directory."""
 
-    directory: Path
-
-    def __post_init__(self) -> None:
-        self.directory = Path(self.directory)
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
         self.csv = self.directory / "evaluations.csv"
         self.visits = self.directory / "visits.bin"
         self.index = self.directory / "visits.idx"
-        self.legacy_state = self.directory / "state.bin"
-        self._written: list[Path] | None = None  # checkpoint files on disk, once listed
+        self.rows = 0
         self._csv_fh = None
         self._visits_fh = None
         self._index_fh = None
 
-    def resume(self) -> tuple[int, bytes | None]:
-        """Open for appending after the last checkpoint; returns (evaluations done, state)."""
+    def open(self, rows: int | None = None) -> int:
+        """Open for appending after the first `rows` evaluations (every whole one if None,
+        a torn last row or visit dropped); returns how many are kept."""
         self.directory.mkdir(parents=True, exist_ok=True)
-        done, state = self.read_checkpoint()
-        header = ",".join(COLUMNS) + "\n"
-        truncate_csv(self.csv, done, header)
-        counts = self._read_index()[:done]
+        counts = self._read_index()
+        whole = int(np.searchsorted(np.cumsum(counts), self._cells_on_disk(), side="right"))
+        keep = min(self._complete_rows(), len(counts), whole) if rows is None else rows
+        truncate_csv(self.csv, keep, ",".join(COLUMNS) + "\n")
+        counts = counts[:keep]
         with open(self.index, "wb") as fh:
             fh.write(counts.astype("<u4").tobytes())
-        keep = int(counts.sum()) * 2
         with open(self.visits, "ab") as fh:
-            fh.truncate(keep)
+            fh.truncate(int(counts.sum()) * 2)
         self._csv_fh = open(self.csv, "a", newline="")  # noqa: SIM115 - closed in close()
         self._visits_fh = open(self.visits, "ab")  # noqa: SIM115
         self._index_fh = open(self.index, "ab")  # noqa: SIM115
-        return done, state
-
-    def _checkpoints(self) -> list[Path]:
-        """The checkpoint files present, oldest first (an older layout's state.bin first)."""
-        numbered = []
-        for path in self.directory.glob("state-*.bin"):
-            number = path.name[len("state-") : -len(".bin")]
-            if number.isdigit():
-                numbered.append((int(number), path))
-        legacy = [self.legacy_state] if self.legacy_state.exists() else []
-        return legacy + [path for _, path in sorted(numbered)]
-
-    @property
-    def state(self) -> Path | None:
-        """The newest checkpoint file, or None."""
-        found = self._checkpoints()
-        return found[-1] if found else None
-
-    def read_checkpoint(self) -> tuple[int, bytes | None]:
-        """(evaluations the checkpoint covers, the state), or (0, None) without one."""
-        path = self.state
-        if path is None:
-            return 0, None
-        raw = path.read_bytes()
-        if len(raw) < 12 or raw[:4] != _MAGIC:
-            raise ValueError(f"{path}: not a curiosity-swarm checkpoint")
-        return int.from_bytes(raw[4:12], "little"), raw[12:]
+        self.rows = min(keep, self._complete_rows())
+        return self.rows
 
     def append(self, row: dict, fine_cells: np.ndarray) -> None:
-        """One evaluation: its CSV row and its visited cells, flushed."""
+        """One evaluation: its visited cells, their count and its CSV row, each flushed."""
         self._visits_fh.write(np.asarray(fine_cells, dtype="<u2").tobytes())
         self._visits_fh.flush()
         self._index_fh.write(np.array([len(fine_cells)], dtype="<u4").tobytes())
         self._index_fh.flush()
         self._csv_fh.write(format_row(row))
         self._csv_fh.flush()
-
-    def checkpoint(self, evaluations: int, state: bytes) -> None:
-        """Record that `evaluations` are complete, with the state to resume from."""
-        if self._written is None:  # listed once: later checkpoints know what they replace
-            self._written = self._checkpoints()
-        new = self.directory / f"state-{evaluations}.bin"
-        write_atomic(new, _MAGIC + evaluations.to_bytes(8, "little") + state)
-        for path in self._written:
-            if path != new:
-                path.unlink(missing_ok=True)
-        self._written = [new]
+        self.rows += 1
 
     def close(self) -> None:
         for fh in (self._csv_fh, self._visits_fh, self._index_fh):
             if fh is not None:
                 fh.close()
         self._csv_fh = self._visits_fh = self._index_fh = None
+
+    def _complete_rows(self) -> int:
+        if not self.csv.exists():
+            return 0
+        data = self.csv.read_bytes()
+        lines = data.split(b"\n")
+        if not data.endswith(b"\n"):
+            lines = lines[:-1]  # torn last line
+        return max(0, sum(1 for ln in lines if ln) - 1)  # less the header
+
+    def _cells_on_disk(self) -> int:
+        return self.visits.stat().st_size // 2 if self.visits.exists() else 0
 
     def _read_index(self) -> np.ndarray:
         if not self.index.exists():
@@ -202,7 +175,7 @@ class RunFiles:
     def read_table(self) -> dict[str, np.ndarray]:
         """evaluations.csv as columns of numpy arrays (no pandas needed)."""
         with open(self.csv, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+            rows = [r for r in csv.DictReader(fh) if r.get("tick") not in (None, "")]
         out = {}
         for c in COLUMNS:
             vals = [r[c] for r in rows]
@@ -213,83 +186,61 @@ class RunFiles:
         return out
 
     def read_visits(self) -> list[np.ndarray]:
+        """Every whole evaluation's cells (a write cut short by a full disk can leave part of
+        one: the cells are written before their count, so every count's cells are there)."""
         counts = self._read_index()
-        ids = np.frombuffer(self.visits.read_bytes()[: int(counts.sum()) * 2], dtype="<u2")
-        return np.split(ids, np.cumsum(counts)[:-1]) if len(counts) else []
+        raw = self.visits.read_bytes() if self.visits.exists() else b""
+        ids = np.frombuffer(raw[: len(raw) // 2 * 2], dtype="<u2")
+        whole = int(np.searchsorted(np.cumsum(counts), len(ids), side="right"))
+        counts = counts[:whole]
+        return np.split(ids[: int(counts.sum())], np.cumsum(counts)[:-1]) if len(counts) else []
 
 
-SWARM_COLUMNS = ("robot_id", *COLUMNS)
-
-
-class SwarmResults:
-    """The observer's files: ``evaluations.csv`` (one row per robot and evaluation, with a
-    ``robot_id`` column) and ``visits/robot-<id>.{bin,idx}``. Opening an existing directory
-    resumes it: a torn last line is dropped and visits are cut back to the rows kept."""
+class RunFiles:
+    """The in-process runner's run directory: the table and the robot's checkpoints."""
 
     def __init__(self, directory: Path) -> None:
         self.directory = Path(directory)
-        self.csv = self.directory / "evaluations.csv"
-        self.visits_dir = self.directory / "visits"
-        self.visits_dir.mkdir(parents=True, exist_ok=True)
-        header = ",".join(SWARM_COLUMNS) + "\n"
-        rows = self._complete_rows()
-        truncate_csv(self.csv, len(rows), header)
-        self.written: set[tuple[int, int]] = set()
-        per_robot: dict[int, int] = {}
-        for r in rows:
-            rid, ev = int(r["robot_id"]), int(r["evaluation"])
-            self.written.add((rid, ev))
-            per_robot[rid] = per_robot.get(rid, 0) + 1
-        for path in self.visits_dir.glob("robot-*.idx"):
-            rid = int(path.stem.split("-")[1])
-            keep = per_robot.get(rid, 0)
-            counts = np.frombuffer(path.read_bytes()[: keep * 4], dtype="<u4")
-            path.write_bytes(counts.tobytes())
-            with open(path.with_suffix(".bin"), "ab") as fh:
-                fh.truncate(int(counts.sum()) * 2)
-        self._csv_fh = open(self.csv, "a", newline="")  # noqa: SIM115 - closed in close()
+        self.table = RunTable(self.directory)
+        self.checkpoints = Checkpoints(self.directory)
 
-    def _complete_rows(self) -> list[dict]:
-        if not self.csv.exists():
-            return []
-        data = self.csv.read_text()
-        lines = data.split("\n")
-        if not data.endswith("\n"):
-            lines = lines[:-1]  # torn last line
-        text = "\n".join(ln for ln in lines if ln) + "\n"
-        return [
-            r
-            for r in csv.DictReader(io.StringIO(text))
-            if r.get("robot_id") not in (None, "") and r.get("tick") not in (None, "")
-        ]
+    def resume(self) -> tuple[int, bytes | None]:
+        """Open for appending after the last checkpoint; returns (evaluations done, state)."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        done, state = self.checkpoints.read()
+        self.table.open(done)
+        return done, state
 
     def append(self, row: dict, fine_cells: np.ndarray) -> None:
-        rid = int(row["robot_id"])
-        base = self.visits_dir / f"robot-{rid}"
-        with open(base.with_suffix(".bin"), "ab") as fh:
-            fh.write(np.asarray(fine_cells, dtype="<u2").tobytes())
-        with open(base.with_suffix(".idx"), "ab") as fh:
-            fh.write(np.array([len(fine_cells)], dtype="<u4").tobytes())
-        self._csv_fh.write(format_row(row, SWARM_COLUMNS))
-        self._csv_fh.flush()
-        self.written.add((rid, int(row["evaluation"])))
+        self.table.append(row, fine_cells)
 
-    def visits(self, robot_id: int) -> list[np.ndarray]:
-        base = self.visits_dir / f"robot-{robot_id}"
-        idx = base.with_suffix(".idx")
-        if not idx.exists():
-            return []
-        # whole numbers only: a write cut short by a full disk can leave part of one (the
-        # cells are written before their count, so every count's cells are there)
-        raw = idx.read_bytes()
-        counts = np.frombuffer(raw[: len(raw) // 4 * 4], dtype="<u4")
-        raw = base.with_suffix(".bin").read_bytes()
-        ids = np.frombuffer(raw[: len(raw) // 2 * 2], dtype="<u2")
-        return np.split(ids[: int(counts.sum())], np.cumsum(counts)[:-1]) if len(counts) else []
-
-    def rows(self) -> list[dict]:
-        self._csv_fh.flush()
-        return self._complete_rows()
+    def checkpoint(self, evaluations: int, state: bytes) -> None:
+        self.checkpoints.write(evaluations, state)
 
     def close(self) -> None:
-        self._csv_fh.close()
+        self.table.close()
+
+
+class Pairs:
+    """An evaluation's two halves, the agent's report and the world's trace, met by (robot,
+    evaluation): whichever comes second completes it. A redone evaluation (an agent or world
+    restarted mid-evaluation) replaces the half it had."""
+
+    def __init__(self) -> None:
+        self._reports: dict[tuple[int, int], Any] = {}
+        self._traces: dict[tuple[int, int], Any] = {}
+
+    def report(self, report: Any) -> tuple[Any, Any] | None:
+        key = (int(report.robot_id), int(report.evaluation))
+        self._reports[key] = report
+        return self._met(key)
+
+    def trace(self, robot_id: int, evaluation: int, trace: Any) -> tuple[Any, Any] | None:
+        key = (int(robot_id), int(evaluation))
+        self._traces[key] = trace
+        return self._met(key)
+
+    def _met(self, key: tuple[int, int]) -> tuple[Any, Any] | None:
+        if key in self._reports and key in self._traces:
+            return self._reports.pop(key), self._traces.pop(key)
+        return None

@@ -1,9 +1,18 @@
 """A robot agent process: K robots' brains (robots I .. I+K-1) answering the world's senses.
 
 Per received `Sense`: the `AgentBatch` answers with an `Act`, published at once; evaluations
-that ended are checkpointed (atomically, with their unpublished reports) and then reported.
+that ended are checkpointed (atomically, with their unacknowledged reports and, under
+protocol ``embodied``, the pose the robot's next evaluation starts from, which the world
+sends at an evaluation's end) and then reported. Checkpoints go to the robot's run directory
+under ``--checkpoint-dir`` (``<arena>/<fitness>/run-<NN>/state-<n>.bin``, the layout of an
+in-process experiment).
+
 A restarted agent resumes from its checkpoints and publishes the last reports again (the
-observer keeps one row per robot and evaluation). Discovery robots with ``inherit = "swarm"``
+observer keeps one row per robot and evaluation). Whenever the world places its robots
+anew (the agent's first sense, a world restart, a rejoin: the sense's incarnation changes),
+the evaluations in flight restart from their last boundary, and embodied robots are first
+put back where that boundary says: the agent answers with a placement act and repeats it
+until the world's next sense confirms the poses. Discovery robots with ``inherit = "swarm"``
 publish their table every ``share_every`` evaluations and merge the tables others publish.
 The liveliness token (lease 1 s) names the robots this agent hosts.
 """
@@ -15,10 +24,10 @@ import logging
 import queue
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from robot_agent.agent import AgentBatch, AgentConfig, FitnessConfig, robot_seed
@@ -29,12 +38,13 @@ from robot_agent.fitness.discovery import DiscoveryFitness
 from robot_agent.sms_table import SmsTable
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import RunConfig, load_sections
+from swarm_protocol.config import DEFAULT_ARENA, RunConfig, load_sections, load_toml
+from swarm_protocol.drops import Drops
 from swarm_protocol.errors import MessageError, SwarmError
-from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
-from swarm_protocol.keys import Keys, check_id
-from swarm_protocol.messages import EvalReport, Sense, SmsShare
-from swarm_protocol.pending import Pending
+from swarm_protocol.files import EXIT_WRITE_FAILED, Checkpoints, run_directory
+from swarm_protocol.keys import Keys, agent_id_of, check_id
+from swarm_protocol.messages import Act, EvalReport, Sense, SmsShare
+from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
 
 log = logging.getLogger("robot_agent")
@@ -53,34 +63,44 @@ class AgentNode:
         *,
         agent_id: str,
         checkpoint_dir: Path | None,
+        arena: str = DEFAULT_ARENA,
     ) -> None:
         self.session, self.keys, self.agent = session, keys, agent
         self.agent_id = agent_id
-        self.checkpoint_dir = checkpoint_dir
         self.stopping = False
         self.observer_wait_s = 120.0  # how long finished robots wait for the observer's word
-        self.drops: dict[str, int] = {}
-        self.outbox: dict[int, list[EvalReport]] = {}
-        self._sms_in: queue.SimpleQueue = queue.SimpleQueue()
+        self.drops = Drops(log)
+        self.unpublished: dict[int, list[EvalReport]] = {}  # checkpointed, not yet published
+        self._control: queue.SimpleQueue = queue.SimpleQueue()  # observer, progress, tables
         ids = agent.robot_ids
+        self.checkpoints = (
+            None
+            if checkpoint_dir is None
+            else [
+                Checkpoints(run_directory(checkpoint_dir, arena, agent.fitness_names[row], rid))
+                for row, rid in enumerate(ids)
+            ]
+        )
         # what to roll back to when the world cuts an evaluation short: each robot's state at
-        # its last evaluation boundary (initial, resumed, or last checkpointed)
+        # its last evaluation boundary (initial, resumed, or last checkpointed), and under
+        # protocol embodied where its next evaluation starts (None: wherever the world says)
         self.boundary = [agent.get_state(row) for row in range(agent.k)]
+        self.pose: list[list[float] | None] = [None] * agent.k
         self._incarnation: int | None = None
+        self._placing: np.ndarray | None = None  # poses asked for, not yet confirmed
         # every report not yet acknowledged by the observer, re-sent if it restarts or if it
         # is overdue (`_resend_overdue`)
-        self._pending: Pending[EvalReport] = Pending(PENDING_PER_ROBOT * len(ids))
-        self._acked: dict[int, int] | None = None
-        self._resend_at = 0.0
-        self._observer_joined = threading.Event()
-        # resending overdue reports is for an observer that is there and missed them: one that
-        # is away gets every report it lacks when it comes back (`_resend`). A count, not a
-        # flag: a restarted observer's token may appear before its old one is gone
-        self._observers = 0
+        self.outbox: Outbox[EvalReport] = Outbox(PENDING_PER_ROBOT * len(ids))
         self._progress: dict[int, int] | None = None
-        self._progress_sub = session.declare_subscriber(keys.observer_progress, self._on_progress)
+        self._resend_at = 0.0
+        put = self._control.put
+        self._progress_sub = session.declare_subscriber(
+            keys.observer_progress, lambda s: put(("progress", s.payload.to_bytes()))
+        )
         self._observer = session.liveliness().declare_subscriber(
-            keys.observer_alive, self._on_observer, history=True
+            keys.observer_alive,
+            lambda s: put(("observer", s.kind == zenoh.SampleKind.PUT)),
+            history=True,
         )
         self._act_pub = session.declare_publisher(
             keys.act(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
@@ -102,134 +122,143 @@ class AgentNode:
                 for g in self._discovery
                 for r in g.rows
             }
-            self._sms_sub = session.declare_subscriber(keys.all_sms, self._on_sms)
+            self._sms_sub = session.declare_subscriber(
+                keys.all_sms, lambda s: put(("sms", str(s.key_expr), s.payload.to_bytes()))
+            )
+        self._sms_in: list[tuple[str, bytes]] = []
         self._token = None
 
-    def _on_progress(self, sample: zenoh.Sample) -> None:
-        try:
-            self._progress = codec.decode(sample.payload.to_bytes(), "progress").rows
-        except MessageError as err:
-            self._drop(err)
-
-    def _on_observer(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            self._observers += 1
-            self._observer_joined.set()
-        else:
-            self._observers = max(self._observers - 1, 0)
-
-    def _on_sms(self, sample: zenoh.Sample) -> None:
-        self._sms_in.put((str(sample.key_expr), sample.payload.to_bytes()))
-
-    def _drop(self, err: MessageError) -> None:
-        if err.kind not in self.drops:
-            log.warning("dropping a bad message (%s): %s", err.kind, err.detail)
-        self.drops[err.kind] = self.drops.get(err.kind, 0) + 1
-
-    # -- checkpoints ----------------------------------------------------------------------------
-    def _path(self, robot_id: int) -> Path:
-        return self.checkpoint_dir / f"robot-{robot_id}.ckpt"
-
-    def resume(self) -> None:
-        if self.checkpoint_dir is None:
-            return
-        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        for row, rid in enumerate(self.agent.robot_ids):
-            path = self._path(rid)
-            if not path.exists():
-                continue
-            saved = codec.unpackb(path.read_bytes())
-            self.agent.set_state(row, saved["agent"])
-            self.boundary[row] = saved["agent"]
-            self.outbox[rid] = [EvalReport(**r) for r in saved["reports"]]
-            for r in self.outbox[rid]:
-                self._pending.add(rid, r.evaluation, r, time.monotonic())
-            log.info("robot %d resumes at evaluation %d", rid, int(self.agent.evaluation[row]))
-
-    def _checkpoint(self, reports: list[EvalReport]) -> None:
-        by_robot: dict[int, list[EvalReport]] = {}
-        for r in reports:
-            by_robot.setdefault(r.robot_id, []).append(r)
-        self._acknowledge()
-        for rid, reps in by_robot.items():
-            self.outbox[rid] = reps
-            for r in reps:
-                added = self._pending.add(rid, r.evaluation, r, time.monotonic())
-                if not added and self._pending.evicted == 1:
-                    log.warning(
-                        "the observer has acknowledged none of the last %d reports; "
-                        "the oldest are no longer kept for it",
-                        self._pending.limit,
-                    )
-            row = self.agent.robot_ids.index(rid)
-            self.boundary[row] = self.agent.get_state(row)
-            if self.checkpoint_dir is None:
-                continue
-            # the unacknowledged reports travel with the checkpoint, so a restarted agent can
-            # still give them to an observer that was away
-            unacked = [r.__dict__ for r in self._pending.of(rid)]
-            write_atomic(
-                self._path(rid), codec.packb({"agent": self.boundary[row], "reports": unacked})
-            )
-
-    def _acknowledge(self) -> None:
-        rows = self._progress
-        if rows is not None and rows is not self._acked:
-            self._pending.acknowledge(rows)
-            self._acked = rows
-
-    def _publish_outbox(self) -> None:
-        for rid, reps in self.outbox.items():
-            for r in reps:
-                self._eval_pubs[rid].put(codec.encode(r))
-        self.outbox = {}
-
-    def _resend(self) -> None:
-        """A (re)started observer asked: send every report it has not acknowledged again."""
-        self._observer_joined.clear()
-        self._acknowledge()
-        for rid, _, report in self._pending:
-            self._eval_pubs[rid].put(codec.encode(report))
+    # -- control events, handled between senses -------------------------------------------------
+    def _handle_control(self) -> None:
+        while True:
+            try:
+                event = self._control.get_nowait()
+            except queue.Empty:
+                return
+            if event[0] == "progress":
+                try:
+                    self._progress = codec.decode(event[1], "progress").rows
+                except MessageError as err:
+                    self.drops.add(err)
+                    continue
+                self.outbox.acknowledge(self._progress)
+            elif event[0] == "observer":
+                if event[1]:  # a (re)started observer: every report it has not acknowledged
+                    for rid, _, report in self.outbox.observer_came():
+                        self._eval_pubs[rid].put(codec.encode(report))
+                else:
+                    self.outbox.observer_went()
+            else:
+                self._sms_in.append(event[1:])
 
     def _resend_overdue(self, now: float) -> None:
         """Once a second: send again the reports the observer has long left unconfirmed (lost
-        on the way, most likely; see `Pending`)."""
+        on the way, most likely; see `Outbox`)."""
         self._resend_at = now + 1.0
-        if not self._observers:
-            return
-        self._acknowledge()
-        overdue = self._pending.overdue(now)
+        overdue = self.outbox.overdue(now)
         for rid, _, report in overdue:
             self._eval_pubs[rid].put(codec.encode(report))
         if overdue:
             log.info("re-sent %d reports the observer has not confirmed", len(overdue))
 
-    def _roll_back_if_replaced(self, sense: Sense) -> None:
-        """The world placed our robots again (it restarted, or we rejoined): the evaluations
-        in flight were cut short, so every robot restarts from its last boundary."""
-        if self._incarnation is None:
+    # -- checkpoints ----------------------------------------------------------------------------
+    def resume(self) -> None:
+        if self.checkpoints is None:
+            return
+        for row, rid in enumerate(self.agent.robot_ids):
+            done, raw = self.checkpoints[row].read()
+            if raw is None:
+                continue
+            saved = codec.unpackb(raw)
+            self.agent.set_state(row, saved["agent"])
+            self.boundary[row] = saved["agent"]
+            self.pose[row] = saved.get("pose")
+            reports = [EvalReport(**r) for r in saved["reports"]]
+            self.unpublished[rid] = reports
+            for r in reports:
+                self.outbox.add(rid, r.evaluation, r, time.monotonic())
+            log.info("robot %d resumes at evaluation %d", rid, done)
+
+    def _checkpoint(self, reports: list[EvalReport], sense: Sense) -> None:
+        by_robot: dict[int, list[EvalReport]] = {}
+        for r in reports:
+            by_robot.setdefault(r.robot_id, []).append(r)
+        for rid, reps in by_robot.items():
+            self.unpublished[rid] = reps
+            for r in reps:
+                if not self.outbox.add(rid, r.evaluation, r, time.monotonic()):
+                    self.drops.add(
+                        MessageError(
+                            "report-unacknowledged",
+                            f"the observer has acknowledged none of the last "
+                            f"{self.outbox.pending.limit} reports; the oldest are no longer "
+                            "kept for it",
+                        )
+                    )
+            row = self.agent.robot_ids.index(rid)
+            self.boundary[row] = self.agent.get_state(row)
+            if sense.start_pose is not None and np.isfinite(sense.start_pose[row]).all():
+                self.pose[row] = sense.start_pose[row].tolist()
+            if self.checkpoints is None:
+                continue
+            # the unacknowledged reports travel with the checkpoint, so a restarted agent can
+            # still give them to an observer that was away
+            saved = {
+                "agent": self.boundary[row],
+                "pose": self.pose[row],
+                "reports": [r.__dict__ for r in self.outbox.of(rid)],
+            }
+            self.checkpoints[row].write(int(self.agent.evaluation[row]), codec.packb(saved))
+
+    def _publish_outbox(self) -> None:
+        for rid, reps in self.unpublished.items():
+            for r in reps:
+                self._eval_pubs[rid].put(codec.encode(r))
+        self.unpublished = {}
+
+    # -- placement ------------------------------------------------------------------------------
+    def _placed(self, sense: Sense) -> bool:
+        """Whether the robots stand where their evaluations start, so the agent may act on
+        this sense. A new incarnation (the world placed them anew) rolls every robot back to
+        its last boundary; then, and until the world confirms them (the poses come back as
+        the sense's start pose), embodied robots are asked back to their boundary poses."""
+        if sense.incarnation != self._incarnation:
+            if self._incarnation is not None:
+                for row in range(self.agent.k):
+                    self.agent.set_state(row, self.boundary[row])
+                log.info(
+                    "the world placed robots %s again: evaluations restart from evaluation %s",
+                    list(self.agent.robot_ids),
+                    self.agent.evaluation.tolist(),
+                )
             self._incarnation = sense.incarnation
-            return
-        if sense.incarnation == self._incarnation:
-            return
-        self._incarnation = sense.incarnation
-        for row in range(self.agent.k):
-            self.agent.set_state(row, self.boundary[row])
-        log.info(
-            "the world placed robots %s again: evaluations restart from evaluation %s",
-            list(self.agent.robot_ids),
-            self.agent.evaluation.tolist(),
-        )
+            poses = [p if p is not None else [np.nan] * 3 for p in self.pose]
+            wanted = np.array(poses, dtype=float)
+            self._placing = wanted if np.isfinite(wanted).any() else None
+            if self._placing is not None:
+                log.info(
+                    "asking the world to put robots %s back where their evaluations start",
+                    [r for r, p in zip(self.agent.robot_ids, self.pose, strict=True) if p],
+                )
+        elif self._placing is not None and sense.start_pose is not None:
+            asked = np.isfinite(self._placing).all(axis=1)
+            if np.array_equal(sense.start_pose[asked], self._placing[asked]):
+                self._placing = None
+        if self._placing is None:
+            return True
+        k = self.agent.k
+        place = Act(sense.tick, self.agent.robot_ids, np.zeros((k, 2)),
+                    self.agent.evaluation.copy(), np.full(k, -1, np.int64),
+                    self.agent.done.copy(), self._placing)  # fmt: skip
+        self._act_pub.put(codec.encode(place))
+        return False
 
     # -- swarm sharing of discovery tables ------------------------------------------------------
     def _share(self, reports: list[EvalReport]) -> None:
         if not self._discovery:
             return
-        while True:
-            try:
-                key, payload = self._sms_in.get_nowait()
-            except queue.Empty:
-                break
+        incoming, self._sms_in = self._sms_in, []
+        for key, payload in incoming:
             try:
                 rid = self.keys.robot_of(key, "sms")
                 msg = codec.decode(payload, "sms", robot_id=rid)
@@ -241,7 +270,7 @@ class AgentNode:
                         f"{table.epsilon} cannot join ours"
                     )
             except (MessageError, ValueError) as err:
-                self._drop(
+                self.drops.add(
                     err
                     if isinstance(err, MessageError)
                     else MessageError("bad-sms-table", str(err))
@@ -278,18 +307,18 @@ class AgentNode:
             try:
                 sense = codec.decode(sample.payload.to_bytes(), "sense", robot_ids=robots)
             except MessageError as err:
-                self._drop(err)
+                self.drops.add(err)
                 continue
             assert isinstance(sense, Sense)
-            if self._observer_joined.is_set():
-                self._resend()
-            elif (now := time.monotonic()) >= self._resend_at:
+            self._handle_control()
+            if (now := time.monotonic()) >= self._resend_at:
                 self._resend_overdue(now)
-            self._roll_back_if_replaced(sense)
+            if not self._placed(sense):
+                continue
             act, reports = self.agent.act(sense)
             self._act_pub.put(codec.encode(act))
             if reports:
-                self._checkpoint(reports)
+                self._checkpoint(reports, sense)
                 self._publish_outbox()
                 self._share(reports)
             if act.done.all():
@@ -307,9 +336,8 @@ class AgentNode:
         deadline = time.monotonic() + self.observer_wait_s
         want = self.agent.config.evaluations
         while not self.stopping and time.monotonic() < deadline:
-            if self._observer_joined.is_set():
-                self._resend()
-            elif (now := time.monotonic()) >= self._resend_at:
+            self._handle_control()
+            if (now := time.monotonic()) >= self._resend_at:
                 self._resend_overdue(now)
             rows = self._progress
             if rows is not None and all(rows.get(r, 0) >= want for r in self.agent.robot_ids):
@@ -325,7 +353,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int, default=1, help="K robots: robot-id .. robot-id+K-1")
     p.add_argument("--fitness", required=True, choices=sorted(FITNESSES))
     p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
-    p.add_argument("--checkpoint-dir", type=Path, default=None)
+    p.add_argument(
+        "--checkpoint-dir",
+        type=Path,
+        default=None,
+        help="root of the run directories (<arena>/<fitness>/run-<NN>) the checkpoints go to",
+    )
     p.add_argument(
         "--observer-wait",
         type=float,
@@ -353,7 +386,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.robots < 1 or args.robot_id < 0:
             raise ValueError("--robots must be >= 1 and --robot-id >= 0")
         ids = list(range(args.robot_id, args.robot_id + args.robots))
-        agent_id = check_id(args.agent_id or f"agent-{args.robot_id}", "agent id")
+        agent_id = check_id(args.agent_id or agent_id_of(args.robot_id), "agent id")
+        arena = (load_toml(args.config) if args.config else {}).get("world", {})
+        arena = arena.get("arena", DEFAULT_ARENA)
         agent = AgentBatch(
             ids,
             [args.fitness] * len(ids),
@@ -370,8 +405,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         node = AgentNode(
-            session, keys, agent, agent_id=agent_id, checkpoint_dir=args.checkpoint_dir
-        )
+            session, keys, agent, agent_id=agent_id, checkpoint_dir=args.checkpoint_dir,
+            arena=arena,
+        )  # fmt: skip
         node.observer_wait_s = args.observer_wait
         node.resume()
         if agent.done.all():

@@ -77,6 +77,7 @@ def encode(msg: object) -> bytes:
             "rot": _arr(msg.rotation_deg, "<f8"),
             "xy": None if msg.xy is None else _arr(msg.xy, "<f8"),
             "inc": msg.incarnation,
+            "pose": None if msg.start_pose is None else _arr(msg.start_pose, "<f8"),
         }
     elif isinstance(msg, _m.Act):
         d = {
@@ -87,6 +88,7 @@ def encode(msg: object) -> bytes:
             "eval": _arr(msg.evaluation, "<i8"),
             "step": _arr(msg.step, "<i8"),
             "done": _arr(msg.done, "u1"),
+            "place": None if msg.place is None else _arr(msg.place, "<f8"),
         }
     elif isinstance(msg, _m.EvalReport):
         d = {
@@ -260,6 +262,8 @@ def _sense(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Sense:
     ids = _robots(d, rids)
     k = len(ids)
     xy = None if d["xy"] is None else _array(d, "xy", "<f8", (k, 2), nan_ok=True)
+    pose = d.get("pose")
+    pose = None if pose is None else _array(d, "pose", "<f8", (k, 3), nan_ok=True)
     return _m.Sense(
         _int(d, "tick"),
         ids,
@@ -268,19 +272,26 @@ def _sense(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Sense:
         _array(d, "rot", "<f8", (k,)),
         xy,
         _int(d, "inc"),
+        pose,
     )
 
 
 def _act(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Act:
     ids = _robots(d, rids)
     k = len(ids)
+    place = d.get("place")
+    place = None if place is None else _array(d, "place", "<f8", (k, 3), nan_ok=True)
+    step = _array(d, "step", "<i8", (k,))
+    if place is None and step.min(initial=0) < 0:
+        raise MessageError("bad-field", "a negative step is only for an act that places")
     return _m.Act(
         _int(d, "tick"),
         ids,
         _array(d, "cmd", "<f8", (k, 2)),
         _array(d, "eval", "<i8", (k,)),
-        _array(d, "step", "<i8", (k,)),
+        step,
         _array(d, "done", "u1", (k,)).astype(bool),
+        place,
     )
 
 

@@ -22,6 +22,8 @@ from typing import Any, TypeVar
 from swarm_protocol.errors import ConfigError
 
 T = TypeVar("T")
+#: The arena of a run that names none (``[world] arena``): every process must agree on it.
+DEFAULT_ARENA = "hard"
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

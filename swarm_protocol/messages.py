@@ -12,11 +12,20 @@ Per tick, for the K robots one agent process hosts (in ``robot_ids`` order):
   (a world restart, a rejoin), telling the agent that an evaluation in flight was cut short;
   ``translation_units`` and ``rotation_deg`` (K,) achieved by the previous
   step (after contacts; zero at a robot's first tick); ``xy`` (K, 2) the robot's position after
-  the previous step, sent only to robots whose fitness needs it (novelty), NaN for the others.
+  the previous step, sent only to robots whose fitness needs it (novelty), NaN for the others;
+  ``start_pose`` (K, 3) = x, y, heading in radians: under protocol ``embodied``, in the sense
+  that follows the end of a robot's evaluation, the pose its next evaluation starts from (NaN
+  rows for robots whose evaluation did not just end; None when none did). The agent keeps it
+  in its checkpoint, for its robots' sake, never for their fitness.
 - `Act` (agent -> world): ``commands`` (K, 2) = translation (units/step) and rotation
   (degrees/step); ``evaluation`` and ``step`` (K,) say which evaluation and which of its T
   steps the command belongs to (the world ends an evaluation after applying step T-1);
-  ``done`` (K,) marks robots that finished their budget (their command is zero).
+  ``done`` (K,) marks robots that finished their budget (their command is zero);
+  ``place`` (K, 3), when not None: an agent that resumes embodied robots from their
+  checkpoints asks the world to put them back where their evaluation starts (x, y, heading in
+  radians; NaN rows: leave the robot where it is). Such an act has step -1 and zero commands:
+  the robots stand still for that step and are placed after it, so the next sense reads the
+  restored poses.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ class Sense:
     rotation_deg: np.ndarray
     xy: np.ndarray | None = None
     incarnation: int = 0  # changes when the world restarts or places the robots again
+    start_pose: np.ndarray | None = None
     version: int = PROTOCOL_VERSION
 
 
@@ -48,6 +58,7 @@ class Act:
     evaluation: np.ndarray
     step: np.ndarray
     done: np.ndarray
+    place: np.ndarray | None = None
     version: int = PROTOCOL_VERSION
 
 

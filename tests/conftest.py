@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments.launch import free_port
+from operations.processes import free_port
 from swarm_protocol import node as znode
 
 

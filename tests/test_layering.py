@@ -1,6 +1,14 @@
-"""The core stays free of middleware: only node.py / __main__.py import zenoh, only the
-recorder imports rerun, and dependencies point one way (DESIGN.md section 2)."""
+"""The layers of DESIGN.md section 2: dependencies point one way, the core stays free of
+middleware (only the shells import zenoh, only the recorder imports rerun).
 
+The packages, bottom up: ``swarm_protocol`` (the wire contract) <- ``world_server`` and
+``robot_agent`` <- ``observer`` (which reads arenas: their walls and cells, and the world's
+visit grid, from ``world_server``) <- ``experiments`` (the in-process runs) <- ``analysis``
+(the report) and ``operations`` (launcher, secure configs) <- ``benchmarks``. The command
+line, ``experiments/__main__.py``, wires every package's commands together.
+"""
+
+import ast
 import pkgutil
 import subprocess
 import sys
@@ -9,18 +17,75 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["swarm_protocol", "world_server", "robot_agent", "observer", "experiments"]
-SHELLS = {"node", "__main__", "launch", "bench_swarm"}
+ALLOWED = {
+    "swarm_protocol": set(),
+    "world_server": {"swarm_protocol"},
+    "robot_agent": {"swarm_protocol"},
+    "observer": {"swarm_protocol", "world_server"},
+    "experiments": {"swarm_protocol", "world_server", "robot_agent", "observer"},
+    "analysis": {"swarm_protocol", "world_server", "observer", "experiments"},
+    "operations": {"swarm_protocol", "robot_agent", "experiments"},
+    "benchmarks": {
+        "swarm_protocol", "world_server", "robot_agent", "observer", "experiments", "operations",
+    },
+}  # fmt: skip
+PACKAGES = list(ALLOWED)
+# the Zenoh shells: each package's node and entry point, the launcher (its status monitor)
+# and the benchmarks (they start swarms, and null worlds and agents of their own)
+SHELLS = {"node", "__main__", "operations.launch", "benchmarks"}
+CLI = "experiments.__main__"
 
 
-def _core_modules() -> list[str]:
-    mods = []
+def _modules() -> dict[str, Path]:
+    found = {}
     for pkg in PACKAGES:
-        mods.append(pkg)
+        found[pkg] = ROOT / pkg / "__init__.py"
         for info in pkgutil.walk_packages([str(ROOT / pkg)], prefix=f"{pkg}."):
-            if info.name.rsplit(".", 1)[-1] not in SHELLS:
-                mods.append(info.name)
-    return mods
+            path = ROOT / Path(*info.name.split("."))
+            found[info.name] = path / "__init__.py" if info.ispkg else path.with_suffix(".py")
+    return found
+
+
+def _is_shell(module: str) -> bool:
+    return bool({module, module.split(".")[0], module.rsplit(".", 1)[-1]} & SHELLS)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module `path` imports, at the top or inside a function (absolute imports)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    return names
+
+
+MODULES = _modules()
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_imports_follow_the_layers(module):
+    pkg = module.split(".")[0]
+    imported = _imports(MODULES[module])
+    tops = {name.split(".")[0] for name in imported}
+    if module != CLI:
+        others = (tops & set(PACKAGES)) - {pkg}
+        assert others <= ALLOWED[pkg], f"{module} imports {sorted(others - ALLOWED[pkg])}"
+    if not _is_shell(module):
+        assert "zenoh" not in tops, f"{module} is core and imports zenoh"
+        shells = {n for n in imported if n in MODULES and _is_shell(n)}
+        assert not shells, f"{module} is core and imports the shell {sorted(shells)}"
+    if module != "observer.recorder" and not module.startswith("benchmarks"):
+        assert "rerun" not in tops, f"{module} imports rerun: only the recorder may"
+
+
+def test_the_layer_check_sees_a_wrong_import(tmp_path):
+    """Its control: a core module that imports zenoh, or a layer above it, is caught."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("def f():\n    import zenoh\n    from experiments.runner import run_arena\n")
+    assert {"zenoh", "experiments.runner", "experiments.runner.run_arena"} <= _imports(bad)
 
 
 BLOCKER = """
@@ -34,27 +99,15 @@ class Block(importlib.abc.MetaPathFinder):
 """
 
 
-@pytest.mark.parametrize("module", _core_modules())
-def test_core_module_imports_without_zenoh(module):
-    blocked = ["zenoh"] if module == "observer.recorder" else ["zenoh", "rerun"]
-    code = BLOCKER + f"sys.meta_path.insert(0, Block({blocked!r}))\nimport {module}\n"
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-
-
-def test_dependencies_point_one_way():
-    allowed = {
-        "swarm_protocol": set(),
-        "world_server": {"swarm_protocol"},
-        "robot_agent": {"swarm_protocol"},
-        "observer": {"swarm_protocol", "world_server"},  # the arena's cell grid
-    }
-    for pkg, ok in allowed.items():
-        for path in (ROOT / pkg).rglob("*.py"):
-            text = path.read_text()
-            for other in set(PACKAGES) - ok - {pkg}:
-                assert f"from {other}" not in text and f"import {other}" not in text, (
-                    f"{path.relative_to(ROOT)} imports {other}"
-                )
+@pytest.mark.processes
+def test_every_core_module_imports_without_zenoh():
+    """Imported for real, in a process of its own, with zenoh (and rerun) blocked."""
+    core = sorted(m for m in MODULES if not _is_shell(m))
+    plain = [m for m in core if m != "observer.recorder"]
+    for blocked, modules in ((["zenoh", "rerun"], plain), (["zenoh"], ["observer.recorder"])):
+        code = BLOCKER + f"sys.meta_path.insert(0, Block({blocked!r}))\n"
+        code += "".join(f"import {m}\n" for m in modules)
+        proc = subprocess.run(
+            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]

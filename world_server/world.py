@@ -23,6 +23,7 @@ from typing import Literal
 
 import numpy as np
 
+from swarm_protocol.config import DEFAULT_ARENA
 from swarm_protocol.robot import RobotConfig
 from world_server.arena import Arena, load_arena
 from world_server.physics import Physics, PhysicsConfig
@@ -37,7 +38,7 @@ _TWO_PI = 2.0 * np.pi
 class WorldConfig:
     """``arena`` is a packaged name (medium, hard) or the path of an arena JSON file."""
 
-    arena: str = "hard"
+    arena: str = DEFAULT_ARENA
     mode: Mode = "isolated"
     sensors: SensorConfig = field(default_factory=SensorConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from experiments.analysis import discover_jobs, load_run
 from observer.results import COLUMNS
+from observer.summary import discover_jobs, load_run
 
+pytestmark = pytest.mark.processes  # runs the command line
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--runs", "2", "--evaluations", "20", "--steps", "300", "--workers", "2"]
 
@@ -146,4 +147,4 @@ def test_report_writes_table1_claims_model_and_figures(small_run):
 
 def test_report_of_a_directory_without_runs_is_a_clear_error(tmp_path):
     proc = report(tmp_path, check=False, timeout=120)
-    assert proc.returncode == 2 and "not a replicate directory" in proc.stderr
+    assert proc.returncode == 2 and "not a run directory" in proc.stderr

@@ -2,7 +2,7 @@
 
 import io
 
-from experiments.launch import RunProgress
+from operations.launch import RunProgress
 
 
 class Terminal(io.StringIO):

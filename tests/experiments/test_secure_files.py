@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from experiments.secure import access_control, check_secret_modes, secret_files, write_secret
+from operations.secure import access_control, check_secret_modes, secret_files, write_secret
 from swarm_protocol.errors import ConfigError
 from swarm_protocol.keys import agent_plan
 

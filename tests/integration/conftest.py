@@ -59,13 +59,28 @@ def wait_started(out: Path, processes: int, timeout_s: float = 60) -> None:
 
 
 def rows(out: Path) -> list[dict]:
+    """Every row written so far, from each robot's run directory (<arena>/<fitness>/run-<NN>),
+    with its ``robot_id``."""
     import csv
 
-    path = out / "evaluations.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+    found = []
+    for path in sorted(out.glob("*/*/run-*/evaluations.csv")):
+        robot = str(int(path.parent.name.split("-")[1]))
+        with open(path, newline="") as fh:
+            found += [{"robot_id": robot, **r} for r in csv.DictReader(fh) if r.get("tick")]
+    return found
+
+
+def checkpoint(out: Path, robot: int) -> tuple[int, bytes | None]:
+    """Robot `robot`'s newest checkpoint in a run directory: (evaluations done, state)."""
+    from swarm_protocol.files import Checkpoints
+
+    for directory in out.glob(f"*/*/run-{robot:02d}"):
+        try:
+            return Checkpoints(directory).read()
+        except (OSError, ValueError):  # mid-replacement: try again later
+            return 0, None
+    return 0, None
 
 
 @pytest.fixture

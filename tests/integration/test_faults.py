@@ -12,7 +12,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from swarm_protocol import codec
-from tests.integration.conftest import ROOT, children, rows, wait_for
+from tests.integration.conftest import ROOT, checkpoint, children, rows, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -22,13 +22,17 @@ def _exactly_once(out, robots, evaluations):
     assert got == [(r, e) for r in range(robots) for e in range(evaluations)]
 
 
-def _csv_is_whole(path):
-    text = path.read_text()
-    assert text.endswith("\n")
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader)
-        assert all(len(row) == len(header) for row in reader)
+def _csv_is_whole(out):
+    """Every robot's evaluations.csv ends with a whole row."""
+    paths = list(out.glob("*/*/run-*/evaluations.csv"))
+    assert paths
+    for path in paths:
+        text = path.read_text()
+        assert text.endswith("\n")
+        with open(path, newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader)
+            assert all(len(row) == len(header) for row in reader)
 
 
 def test_world_killed_and_restarted_the_run_goes_on(launched):
@@ -40,7 +44,7 @@ def test_world_killed_and_restarted_the_run_goes_on(launched):
     assert proc.returncode == 0, stderr[-3000:]
     assert "world exited with -9; restart 1" in stderr
     _exactly_once(out, 3, 6)  # none lost, none counted twice
-    _csv_is_whole(out / "evaluations.csv")
+    _csv_is_whole(out)
     assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
     agent_log = (out / "logs/agent-0.log").read_text()
     assert "evaluations restart from evaluation" in agent_log  # the cut-short one is redone
@@ -54,7 +58,7 @@ def test_observer_killed_and_restarted_continues_its_files(launched):
     _, stderr = proc.communicate(timeout=400)
     assert proc.returncode == 0, stderr[-3000:]
     assert "observer exited with -9; restart 1" in stderr
-    _csv_is_whole(out / "evaluations.csv")
+    _csv_is_whole(out)
     _exactly_once(out, 3, 6)  # reports of evaluations ended meanwhile were re-sent
     first, second = out / "recording.rrd", out / "recording-2.rrd"
     for path in (first, second):
@@ -67,12 +71,8 @@ def test_observer_killed_and_restarted_continues_its_files(launched):
     assert series == 18
 
 
-def _evaluation_of(checkpoint):
-    try:
-        saved = codec.unpackb(checkpoint.read_bytes())
-    except (OSError, ValueError):
-        return -1
-    return codec.unpackb(saved["agent"])["evaluation"]
+def _evaluation_of(out, robot):
+    return checkpoint(out, robot)[0]
 
 
 def test_an_observer_away_for_hundreds_of_evaluations_loses_no_row(launched):
@@ -86,7 +86,7 @@ def test_an_observer_away_for_hundreds_of_evaluations_loses_no_row(launched):
     try:
         for robot in (0, 1):
             wait_for(
-                lambda r=robot: _evaluation_of(out / f"checkpoints/robot-{r}.ckpt") >= 300,
+                lambda r=robot: _evaluation_of(out, r) >= 300,
                 240,
                 f"robot {robot} to run 300 evaluations",
             )
@@ -95,7 +95,7 @@ def test_an_observer_away_for_hundreds_of_evaluations_loses_no_row(launched):
         os.kill(observer, signal.SIGKILL)
     _, stderr = proc.communicate(timeout=400)
     assert proc.returncode == 0, stderr[-3000:]
-    _csv_is_whole(out / "evaluations.csv")
+    _csv_is_whole(out)
     _exactly_once(out, 2, 400)
 
 
@@ -139,6 +139,7 @@ def _fill(path):
             fh.flush()
 
 
+@pytest.mark.root  # mounts a small tmpfs to fill it
 def test_a_full_disk_mid_run_stops_the_swarm_with_checkpoints_intact(tmp_path):
     with small_disk(tmp_path / "disk", "64m") as disk:
         out = disk / "run"
@@ -170,9 +171,9 @@ def test_a_full_disk_mid_run_stops_the_swarm_with_checkpoints_intact(tmp_path):
                 proc.kill()
         assert proc.returncode != 0
         assert "could not write" in stderr and "run INCOMPLETE" in stderr
-        for ckpt in (out / "checkpoints").glob("*.ckpt"):
-            state = codec.unpackb(ckpt.read_bytes())  # whole: written atomically
-            assert state["reports"]
+        for robot in (0, 1):
+            done, state = checkpoint(out, robot)  # whole: written atomically
+            assert done >= 1 and codec.unpackb(state)["reports"]
         for pid in children(out).values():
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)  # nothing left running
@@ -201,9 +202,10 @@ def test_a_launcher_that_cannot_write_stops_the_run_cleanly(launched):
             if str(out).encode() in cmdline.read_bytes():
                 running.append(cmdline.parent.name)
     assert running == []
-    _csv_is_whole(out / "evaluations.csv")
+    _csv_is_whole(out)
 
 
+@pytest.mark.root  # mounts a small tmpfs to fill it
 def test_a_full_disk_stops_replicate_and_a_rerun_resumes(tmp_path):
     args = [
         "--runs",

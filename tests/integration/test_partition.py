@@ -1,8 +1,5 @@
 """A network partition between hosts: world and agents in separate network namespaces."""
 
-import contextlib
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -10,10 +7,10 @@ import uuid
 
 import pytest
 
-from swarm_protocol.files import die_with_parent
-from tests.integration.conftest import ROOT, rows, wait_for
+from operations.processes import Child, stop_all
+from tests.integration.conftest import rows, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.root]  # network namespaces
 
 
 def _ip(*args, check=True):
@@ -57,97 +54,37 @@ def test_agents_rejoin_after_a_five_second_partition_without_restarting(tmp_path
         '[run]\nevaluations = 6\nsteps = 500\nprotocol = "embodied"\n[world]\nmode = "shared"\n'
     )
     py = sys.executable
-    netns = lambda ns: ["ip", "netns", "exec", ns]  # noqa: E731
-    procs = {}
+    common = ["--run-id", "part", "--config", str(config)]
+    procs: dict[str, Child] = {}
 
     def spawn(name, ns, args):
-        log = open(out / f"{name}.log", "w")  # noqa: SIM115 - owned by the child
-        procs[name] = subprocess.Popen(
-            [*netns(ns), py, *args],
-            cwd=ROOT,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            preexec_fn=die_with_parent,  # nothing outlives this test
-        )
+        child = Child(name, ["ip", "netns", "exec", ns, py, *args], out / f"{name}.log")
+        child.start()
+        procs[name] = child
 
     try:
-        spawn(
-            "world",
-            two_hosts["a"],
-            [
-                "-m",
-                "world_server",
-                "--run-id",
-                "part",
-                "--config",
-                str(config),
-                "--listen",
-                endpoint,
-            ],
-        )
+        spawn("world", two_hosts["a"], ["-m", "world_server", *common, "--listen", endpoint])
         wait_for(lambda: b"READY" in (out / "world.log").read_bytes(), 60, "the world")
-        spawn(
-            "observer",
-            two_hosts["a"],
-            [
-                "-m",
-                "observer",
-                "--run-id",
-                "part",
-                "--out",
-                str(out),
-                "--config",
-                str(config),
-                "--robots",
-                "2",
-                "--connect",
-                endpoint,
-            ],
-        )
+        spawn("observer", two_hosts["a"], ["-m", "observer", *common, "--out", str(out),
+              "--robots", "2", "--fitness", "curiosity", "--connect", endpoint])  # fmt: skip
         for i in range(2):
-            spawn(
-                f"agent-{i}",
-                two_hosts["b"],
-                [
-                    "-m",
-                    "robot_agent",
-                    "--run-id",
-                    "part",
-                    "--robot-id",
-                    str(i),
-                    "--fitness",
-                    "curiosity",
-                    "--config",
-                    str(config),
-                    "--checkpoint-dir",
-                    str(out / "ckpt"),
-                    "--connect",
-                    endpoint,
-                ],
-            )
+            spawn(f"agent-{i}", two_hosts["b"], ["-m", "robot_agent", *common, "--robot-id",
+                  str(i), "--fitness", "curiosity", "--checkpoint-dir", str(out / "ckpt"),
+                  "--connect", endpoint])  # fmt: skip
         wait_for(lambda: len(rows(out)) >= 2, 180, "evaluations before the cut")
-        pids = {n: p.pid for n, p in procs.items()}
+        pids = {n: c.proc.pid for n, c in procs.items()}
         ns, dev = two_hosts["link"]
         _ip("-n", ns, "link", "set", dev, "down")  # the partition
-        time.sleep(5)
+        time.sleep(5)  # the length of the cut, not a wait for something to happen
         _ip("-n", ns, "link", "set", dev, "up")
-        procs["observer"].wait(timeout=300)  # it leaves when every evaluation is written
-        assert procs["observer"].returncode == 0
+        procs["observer"].proc.wait(timeout=300)  # it leaves when every evaluation is written
+        assert procs["observer"].proc.returncode == 0
         for i in range(2):
-            assert procs[f"agent-{i}"].wait(timeout=60) == 0
-        assert {n: p.pid for n, p in procs.items()} == pids  # nothing was restarted
+            assert procs[f"agent-{i}"].proc.wait(timeout=60) == 0
+        assert {n: c.proc.pid for n, c in procs.items()} == pids  # nothing was restarted
         got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
         assert got == [(r, e) for r in range(2) for e in range(6)]
         world_log = (out / "world.log").read_text()
         assert "left" in world_log and world_log.count("joined") >= 4  # they came back
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(list(procs.values()))

@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 from experiments.config import ExperimentConfig, to_toml
-from experiments.launch import Child, free_port, stop_all
+from operations.processes import Child, free_port, stop_all
 from swarm_protocol import codec
 from swarm_protocol.messages import Act, EvalReport, Sense
 from tests.integration.conftest import ROOT, rows, wait_for
@@ -113,8 +113,9 @@ class Nodes:
 
     def observer(self) -> Child:
         child = self._start(
-            "observer", "observer", "observer", "--out", str(self.out), "--robots", "2"
-        )
+            "observer", "observer", "observer", "--out", str(self.out), "--robots", "2",
+            "--fitness", "curiosity",
+        )  # fmt: skip
         self._ready(child)
         return child
 
@@ -411,7 +412,10 @@ def test_every_secret_file_is_private_and_the_launcher_refuses_a_readable_one(tm
         path.chmod(0o600)
 
 
-@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("runuser"), reason="needs root")
+@pytest.mark.root
+@pytest.mark.skipif(
+    os.geteuid() != 0 or not shutil.which("runuser"), reason="needs root to act as user nobody"
+)
 def test_another_local_user_cannot_read_the_credentials_unless_the_mode_allows_it():
     # a world-traversable directory, so that only the files' own modes stand in the way
     top = Path(tempfile.mkdtemp(prefix="secure-modes-"))

@@ -8,7 +8,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from rerun.chunk import RrdReader
 
 from tests.integration.conftest import (
     ROOT,
+    checkpoint,
     children,
     end_processes,
     rows,
@@ -81,6 +81,35 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert counts["/arena/heatmap"] >= 1
     finally:
         end_processes(out, None)
+
+
+def test_the_report_reads_a_swarm_run_directory(tmp_path):
+    """One results layout: the report of a swarm's run directory, as of a replicate one."""
+    out = tmp_path / "swarm"
+    proc = subprocess.run(
+        swarm_cmd(out, 2, "--evaluations", "3", "--steps", "150", "--fitness", "novelty"),
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    end_processes(out, None)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(out / "evaluations.csv") as fh:  # every robot's rows, in one table
+        combined = list(csv.DictReader(fh))
+    assert [(r["arena"], r["fitness"], r["robot_id"]) for r in combined[:1]] == [
+        ("hard", "novelty", "0")
+    ] and len(combined) == 6
+    report = subprocess.run(
+        [sys.executable, "-m", "experiments", "report", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert report.returncode == 0, report.stderr[-3000:]
+    table = (out / "report/table1.md").read_text()
+    novelty = [ln for ln in table.splitlines() if ln.startswith("| best100 | novelty | ours")]
+    assert len(novelty) == 3  # one per cell side
+    paper = table.splitlines()[table.splitlines().index(novelty[0]) + 1]
+    assert paper.startswith("| | | paper |") and "55.35 (4.66)" in paper  # the paper: hard l=2
+    assert "a swarm of 2 robots" in (out / "report/index.md").read_text()
+    assert (out / "report/fig3-hard.png").stat().st_size > 1000
+    assert "| hard | novelty |" in (out / "report/model.md").read_text()
 
 
 def _swarm_and_replicate(tmp_path, fitness, budget, *swarm_args):
@@ -198,87 +227,76 @@ def test_a_frozen_agent_is_left_out_then_taken_back_and_nothing_is_lost(launched
     assert got == [(r, e) for r in range(3) for e in range(4)]
 
 
-def _status_ticks(endpoint, run_id, stop):
-    """Collect (time, tick) of the world's status messages, from a client of our own."""
-    from swarm_protocol import codec
-    from swarm_protocol.keys import Keys
-    from swarm_protocol.node import SessionOptions, open_session
+class StatusTicks:
+    """The world's status ticks as they come, from a client session of our own."""
 
-    seen = []
-    session = open_session(SessionOptions("client", connect=(endpoint,)))
-    sub = session.declare_subscriber(
-        Keys(run_id).status,
-        lambda s: seen.append(
-            (time.monotonic(), codec.decode(s.payload.to_bytes(), "status").tick)
-        ),
-    )
-    stop.wait()
-    sub.undeclare()
-    session.close()
-    return seen
+    def __init__(self, endpoint, run_id):
+        from swarm_protocol import codec
+        from swarm_protocol.keys import Keys
+        from swarm_protocol.node import SessionOptions, open_session
+
+        self.seen: list[tuple[float, int]] = []
+        self.session = open_session(SessionOptions("client", connect=(endpoint,)))
+        self.session.declare_subscriber(
+            Keys(run_id).status,
+            lambda s: self.seen.append(
+                (time.monotonic(), codec.decode(s.payload.to_bytes(), "status").tick)
+            ),
+        )
+
+    def latest(self) -> int:
+        return self.seen[-1][1] if self.seen else -1
+
+    def close(self) -> None:
+        self.session.close()
 
 
 def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp_path):
     """--start-robots 2 with one agent: after --start-timeout the clock runs with that one."""
-    from experiments.launch import free_port
+    from operations.processes import Child, free_port, stop_all
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = tmp_path / "config.toml"
     cfg.write_text("[run]\nevaluations = 1000\nsteps = 50\n")
-    common = ["--run-id", "wait", "--config", str(cfg)]
-    world_cmd = [sys.executable, "-m", "world_server", *common, "--listen", endpoint]
-    world_cmd += ["--start-robots", "2", "--start-timeout", "2", "--snapshot-every", "0"]
-    agent_cmd = [sys.executable, "-m", "robot_agent", *common, "--robot-id", "0"]
-    agent_cmd += ["--fitness", "displacement", "--connect", endpoint]
-    world_log, agent_log = tmp_path / "world.log", tmp_path / "agent.log"
-    procs = []
-
-    def spawn(cmd, log):
-        with open(log, "wb") as fh:
-            procs.append(subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT))
-
+    common = [sys.executable, "-m", "--run-id", "wait", "--config", str(cfg)]
+    world = Child("world", [*common[:2], "world_server", *common[2:], "--listen", endpoint,
+                            "--start-robots", "2", "--start-timeout", "2",
+                            "--snapshot-every", "0"], tmp_path / "world.log")  # fmt: skip
+    agent = Child("agent", [*common[:2], "robot_agent", *common[2:], "--robot-id", "0",
+                            "--fitness", "displacement", "--connect", endpoint],
+                  tmp_path / "agent.log")  # fmt: skip
     try:
-        spawn(world_cmd, world_log)
-        wait_for(lambda: b"READY" in world_log.read_bytes(), 60, "the world")
-        spawn(agent_cmd, agent_log)
+        started = time.monotonic()  # the world's timeout counts from its own start
+        world.start()
+        wait_for(lambda: b"READY" in world.log.read_bytes(), 60, "the world")
+        agent.start()
         wait_for(
             lambda: (
                 b"1 of 2 robots joined within 2 s: starting without the others"
-                in world_log.read_bytes()
+                in world.log.read_bytes()
             ),
             60,
             "the start timeout",
         )
-        log = world_log.read_bytes()
+        log = world.log.read_bytes()
         assert log.index(b"agent agent-0 joined") < log.index(b"starting without the others")
+        assert time.monotonic() - started >= 2.0  # not before its timeout
         # and the clock runs with the lone robot: the world's status shows ticks going up
-        stop = threading.Event()
-        result = {}
-        watcher = threading.Thread(
-            target=lambda: result.update(ticks=_status_ticks(endpoint, "wait", stop))
-        )
-        watcher.start()
-        time.sleep(3.5)
-        stop.set()
-        watcher.join(timeout=30)
-        ticks = [tick for _, tick in result["ticks"]]
-        assert len(ticks) >= 2 and ticks[-1] > ticks[0] + 20
+        ticks = StatusTicks(endpoint, "wait")
+        try:
+            wait_for(lambda: ticks.latest() >= 0, 10, "a status")
+            first = ticks.latest()
+            wait_for(lambda: ticks.latest() > first + 20, 10, "the ticks to go up")
+        finally:
+            ticks.close()
     finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs[::-1]:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=10)
+        stop_all([agent, world])
 
 
 def test_an_agent_killed_with_minus_9_is_restarted_and_nothing_is_lost(launched):
     start, out = launched
     proc = start(3, "--evaluations", "6", "--steps", "300", "--mode", "shared")
-    wait_for(lambda: (out / "checkpoints/robot-1.ckpt").exists(), 120, "robot 1's checkpoint")
+    wait_for(lambda: checkpoint(out, 1)[0] >= 1, 120, "robot 1's checkpoint")
     info = json.loads((out / "pids.json").read_text())
     victim = info["children"]["agent-1"]
     before = len(rows(out))
@@ -301,7 +319,7 @@ def test_an_agent_killed_with_minus_9_is_restarted_and_nothing_is_lost(launched)
 def test_an_agent_stopped_with_ctrl_c_exits_quietly_and_resumes(launched):
     start, out = launched
     proc = start(2, "--evaluations", "6", "--steps", "300")
-    wait_for(lambda: (out / "checkpoints/robot-1.ckpt").exists(), 120, "robot 1's checkpoint")
+    wait_for(lambda: checkpoint(out, 1)[0] >= 1, 120, "robot 1's checkpoint")
     os.kill(children(out)["agent-1"], signal.SIGINT)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr[-3000:]
@@ -312,27 +330,32 @@ def test_an_agent_stopped_with_ctrl_c_exits_quietly_and_resumes(launched):
 
 
 def test_the_barrier_drops_a_dead_agent_within_a_second(launched):
+    import datetime as dt
+
     start, out = launched
     start(3, "--evaluations", "50", "--steps", "400")
     wait_started(out, 5)
-    wait_for(lambda: len(rows(out)) >= 1 or (out / "checkpoints").exists(), 120, "progress")
+    wait_for(lambda: len(rows(out)) >= 1, 120, "progress")
     info = json.loads((out / "pids.json").read_text())
-    stop = threading.Event()
-    result = {}
-    watcher = threading.Thread(
-        target=lambda: result.update(ticks=_status_ticks(info["endpoint"], info["run_id"], stop))
-    )
-    watcher.start()
-    time.sleep(2.5)
-    os.kill(info["children"]["agent-2"], signal.SIGKILL)
-    killed = time.monotonic()
-    time.sleep(3.5)
-    stop.set()
-    watcher.join(timeout=30)
-    ticks = result["ticks"]
-    after = [tick for t, tick in ticks if t > killed + 1.0]
-    at_kill = max(tick for t, tick in ticks if t <= killed)
-    assert after and max(after) > at_kill + 20  # within a second the others tick on
+    ticks = StatusTicks(info["endpoint"], info["run_id"])
+    try:
+        wait_for(lambda: ticks.latest() >= 0, 10, "a status")
+        os.kill(info["children"]["agent-2"], signal.SIGKILL)
+        killed, killed_wall = time.monotonic(), dt.datetime.now()
+        at_kill = ticks.latest()
+        world_log = out / "logs/world.log"
+        left = wait_for(
+            lambda: re.search(r"^(\S+ \S+) world INFO agent agent-2 left", world_log.read_text(),
+                              re.M),
+            10, "the world to drop agent-2",
+        )  # fmt: skip
+        when = dt.datetime.strptime(left.group(1), "%Y-%m-%d %H:%M:%S,%f")
+        assert (when - killed_wall).total_seconds() < 1.0  # out of the barrier within a second
+        # and the others tick on
+        wait_for(lambda: ticks.latest() > at_kill + 20, 10, "the others to tick on")
+        assert time.monotonic() - killed < 10
+    finally:
+        ticks.close()
 
 
 def test_garbage_on_every_key_is_dropped_and_counted(launched):
@@ -423,7 +446,7 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
     from swarm_protocol import codec as c
 
     for me, other in ((0, "1"), (1, "0")):
-        saved = c.unpackb((out / f"checkpoints/robot-{me}.ckpt").read_bytes())
+        saved = c.unpackb(checkpoint(out, me)[1])
         fitness_state = c.unpackb(saved["agent"])["fitness"]
         assert other in fitness_state["received"]
 

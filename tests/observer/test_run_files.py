@@ -1,8 +1,10 @@
-"""A run directory's checkpoint: numbered files, the newest wins, older ones are removed."""
+"""A run directory: numbered checkpoints (the newest wins, older ones removed), a table and
+visits that read back whole whatever a crash or a full disk cut short."""
 
 import numpy as np
 
-from observer.results import _MAGIC, SWARM_COLUMNS, RunFiles, SwarmResults
+from observer.results import COLUMNS, RunFiles, RunTable
+from swarm_protocol.files import _MAGIC, Checkpoints
 
 
 def _names(directory):
@@ -16,7 +18,7 @@ def test_each_checkpoint_replaces_the_one_before(tmp_path):
         files.checkpoint(n, f"state {n}".encode())
         assert _names(files.directory) == [f"state-{n}.bin"]
     files.close()
-    assert RunFiles(tmp_path / "run-00").read_checkpoint() == (3, b"state 3")
+    assert Checkpoints(tmp_path / "run-00").read() == (3, b"state 3")
 
 
 def test_a_crash_between_rename_and_removal_resumes_from_the_newest(tmp_path):
@@ -43,30 +45,45 @@ def test_a_run_directory_of_the_older_layout_resumes_and_moves_on(tmp_path):
     files.checkpoint(5, b"new")
     files.close()
     assert _names(directory) == ["state-5.bin"]
-    assert RunFiles(directory).read_checkpoint() == (5, b"new")
+    assert Checkpoints(directory).read() == (5, b"new")
 
 
-def _swarm_row(rid, evaluation):
-    row = {c: 0 for c in SWARM_COLUMNS}
-    row.update(robot_id=rid, evaluation=evaluation, fitness=1.5, tick=10 * (evaluation + 1))
+def _row(evaluation):
+    row = dict.fromkeys(COLUMNS, 0)
+    row.update(evaluation=evaluation, fitness=1.5, tick=10 * (evaluation + 1), outcome="first")
     return row
 
 
-def test_swarm_visits_read_back_whole_after_writes_cut_short(tmp_path):
-    """A full disk can cut the observer's last write of cells or of their count short; what
-    is read back (for summary.json, or by a restarted observer) is every whole evaluation."""
-    results = SwarmResults(tmp_path)
+def test_visits_read_back_whole_after_writes_cut_short(tmp_path):
+    """A full disk can cut the last write of cells, of their count or of the row short; what
+    is read back (for the summary, or by a restarted observer) is every whole evaluation."""
+    table = RunTable(tmp_path / "run-00")
+    assert table.open() == 0
     cells = [np.array([3, 4, 5], np.uint16), np.array([7], np.uint16)]
     for e, c in enumerate(cells):
-        results.append(_swarm_row(0, e), c)
-    with open(tmp_path / "visits/robot-0.bin", "ab") as fh:
+        table.append(_row(e), c)
+    table.close()
+    with open(table.visits, "ab") as fh:
         fh.write(b"\x09")  # half of a third evaluation's first cell
-    with open(tmp_path / "visits/robot-0.idx", "ab") as fh:
+    with open(table.index, "ab") as fh:
         fh.write(b"\x01\x00")  # half of its count
-    got = results.visits(0)
-    assert [v.tolist() for v in got] == [[3, 4, 5], [7]]
-    results.close()
-    again = SwarmResults(tmp_path)  # a restarted observer keeps the two rows and their cells
-    assert again.written == {(0, 0), (0, 1)}
-    assert [v.tolist() for v in again.visits(0)] == [[3, 4, 5], [7]]
+    with open(table.csv, "a") as fh:
+        fh.write("2,1.0,")  # and a torn row
+    assert [v.tolist() for v in table.read_visits()] == [[3, 4, 5], [7]]
+    again = RunTable(tmp_path / "run-00")  # a restarted observer keeps the two rows and cells
+    assert again.open() == 2
+    assert again.read_table()["evaluation"].tolist() == [0, 1]
+    assert [v.tolist() for v in again.read_visits()] == [[3, 4, 5], [7]]
+    again.append(_row(2), np.array([1], np.uint16))
     again.close()
+    assert [v.tolist() for v in again.read_visits()] == [[3, 4, 5], [7], [1]]
+
+
+def test_a_row_whose_visits_never_reached_the_disk_is_not_kept(tmp_path):
+    table = RunTable(tmp_path / "run-00")
+    table.open()
+    table.append(_row(0), np.array([3], np.uint16))
+    table.close()
+    with open(table.csv, "a") as fh:  # a row without its cells (not how we write, but a
+        fh.write(",".join("0" for _ in COLUMNS) + "\n")  # hand-edited file must not break it)
+    assert RunTable(tmp_path / "run-00").open() == 1

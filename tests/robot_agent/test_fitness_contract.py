@@ -40,19 +40,57 @@ def test_contract_finite_and_reproducible(name):
     assert a == b  # same seed, same score
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_contract_state_round_trip(name):
-    f = make_fitness(name)
-    g = make_fitness(name, seed=99)
-    for row in range(3):
+def _evaluation(f, ticks, end, *, accepted):
+    """One evaluation of every robot of `f`: its scores and baselines."""
+    for row in range(f.n):
         f.begin(row)
-    for tick in synthetic_ticks(3, 200, 5):
+    for tick in ticks:
         f.observe(tick)
+    scores = [f.score(row, end_xy=end[row]) for row in range(f.n)]
+    baselines = [f.baseline(row, 0.5) for row in range(f.n)]
+    for row in range(f.n):
+        f.conclude(row, accepted=accepted, fresh=False, restarted=False)
+    return scores, baselines
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_contract_state_round_trip_resumes_the_same_behaviour(name):
+    """A fitness's state, through bytes (as a checkpoint holds it) into a fresh fitness, gives
+    the same scores and baselines over the next evaluations as the original: a field that
+    `get_state` leaves out shows as a difference."""
+    from swarm_protocol import codec
+
+    rng = np.random.default_rng(3)
+    ends = rng.uniform(10, 100, (4, 3, 2))
+    f = make_fitness(name, seed=1)
+    for e in range(2):  # some history: tables, archives, parents
+        _evaluation(f, synthetic_ticks(3, 200, 10 + e), ends[e], accepted=e == 0)
+    g = make_fitness(name, seed=99)  # a fresh fitness, another random stream
     for row in range(3):
-        f.score(row, end_xy=np.array([50.0, 60.0]))
-        f.conclude(row, accepted=True, fresh=False, restarted=False)
-        g.set_state(row, f.get_state(row))
-        assert g.get_state(row) == f.get_state(row)
+        g.set_state(row, codec.unpackb(codec.packb(f.get_state(row))))
+        # the batch restores each robot's own random stream beside the fitness state
+        g.context.rngs[row].bit_generator.state = f.context.rngs[row].bit_generator.state
+    for e in (2, 3):
+        ticks = synthetic_ticks(3, 200, 10 + e)
+        assert _evaluation(g, ticks, ends[e], accepted=True) == _evaluation(
+            f, ticks, ends[e], accepted=True
+        )
+
+
+def test_the_round_trip_test_sees_a_field_left_out(monkeypatch):
+    """Its control: a discovery state without its table resumes differently."""
+    from robot_agent.fitness.discovery import DiscoveryFitness
+
+    original = DiscoveryFitness.get_state
+
+    def without_table(self, row):
+        state = original(self, row)
+        state["table"] = self._empty().to_bytes()
+        return state
+
+    monkeypatch.setattr(DiscoveryFitness, "get_state", without_table)
+    with pytest.raises(AssertionError):
+        test_contract_state_round_trip_resumes_the_same_behaviour("discovery")
 
 
 def test_scores_vary_with_the_behaviour():

@@ -1,279 +1,431 @@
-"""The world server's lockstep clock, driven event by event without agent processes.
+"""The world's clock, event by event, without a router or agent processes.
 
-A real WorldNode on a loopback zenoh router; agents are played by the test: their liveliness
-and acts are handed to the node as the events its callbacks would enqueue, and the senses it
-publishes are caught on the members' publishers.
+A `Clock` hands its commands to real `Shards` (WorldLoops), whose senses, traces and ticks
+the test catches: agents are played by the test, which joins them and hands in their acts.
 """
 
-import time
-
 import numpy as np
-import zenoh
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
-from swarm_protocol import codec
 from swarm_protocol.config import RunConfig
-from swarm_protocol.keys import Keys
-from swarm_protocol.messages import Act, ObserverProgress
-from swarm_protocol.pending import Pending
-from world_server.node import WorldNode
+from swarm_protocol.messages import Act
+from world_server.clock import HOUSEKEEPING_S, ActIn, Clock, Joined, Left, Step, Timer
+from world_server.shards import Shards
 from world_server.world import World
 
 STEPS = 50
 
 
-class Caught:
-    """Stands in for a member's sense publisher: every (agent, tick) sent, in order."""
+class Harness:
+    """What the world server's node does with the clock, minus zenoh: every command carried
+    out on real shards; senses sent, evaluations ended and ticks passed are recorded."""
 
-    def __init__(self, agent_id: str, log: list) -> None:
-        self.agent_id, self.log = agent_id, log
-
-    def put(self, payload: bytes) -> None:
-        self.log.append((self.agent_id, codec.decode(payload, "sense").tick))
-
-    def undeclare(self) -> None:
-        pass
-
-
-def make_node(session, mode, agents, *, own_shard_robots=1, act_timeout_s=1.0, snapshot_every=0):
-    keys = Keys("clock")
-    node = WorldNode(
-        session,
-        keys,
-        World("hard", mode=mode),
-        RunConfig(evaluations=3, steps=STEPS, protocol="paper"),
-        act_timeout_s=act_timeout_s,
-        snapshot_every=snapshot_every,
-        own_shard_robots=own_shard_robots,
-    )
-    sent: list[tuple[str, int]] = []
-    for agent_id, robots in agents.items():
-        node._handle(("alive", zenoh.SampleKind.PUT, keys.agent_alive(agent_id, robots)))
-        node.members[agent_id].publisher = Caught(agent_id, sent)
-    return node, keys, sent
-
-
-def catch_traces(node) -> list:
-    """Every trace the node publishes from now on, decoded, in order."""
-    traced = []
-
-    class Pub:
-        def put(self, payload):
-            traced.append(codec.decode(payload, "trace"))
-
-    node._trace_pub = lambda rid: Pub()
-    return traced
-
-
-def act(node, keys, agent_id, tick, command=(1.0, 0.0), step=0, evaluation=0):
-    robots = node.members[agent_id].robot_ids
-    k = len(robots)
-    payload = codec.encode(
-        Act(
-            tick,
-            robots,
-            np.tile(np.asarray(command, float), (k, 1)),
-            np.full(k, evaluation, np.int64),
-            np.full(k, step, np.int64),
-            np.zeros(k, bool),
+    def __init__(self, mode, agents, *, protocol="paper", **clock_kw):
+        self.clock = Clock(arena_mode=mode, now=0.0, **clock_kw)
+        self.sent: list[tuple[str, int]] = []
+        self.traced = []
+        self.ticked: list[int] = []
+        self.steps: list[tuple[int, int]] = []  # (shard, tick) of every step, in order
+        self.log: list = []  # every command, in order
+        self.shards = Shards(
+            World("hard", mode=mode),
+            RunConfig(evaluations=3, steps=STEPS, protocol=protocol),
+            goal_radius_units=20.0,
+            hold_commands=not self.clock.lockstep,
+            send_position=False,
+            on_sense=lambda agent, sense: self.sent.append((agent, sense.tick)),
+            on_ended=self.traced.append,
+            on_ticked=self.ticked.append,
         )
-    )
-    node._handle(("act", keys.act(agent_id), payload))
-    node._advance()
+        self.now = 0.0
+        for agent_id, robots in agents.items():
+            self.handle(Joined(agent_id, robots))
+
+    def handle(self, event, now=None):
+        commands = self.clock.handle(event, self.now if now is None else now)
+        self.steps += [(c.shard, c.tick) for c in commands if isinstance(c, Step)]
+        self.log += commands
+        self.shards.carry_out(commands)
+        return commands
+
+    def timer(self, now):
+        self.now = now
+        return self.handle(Timer(), now)
+
+    def act(self, agent_id, tick, command=(1.0, 0.0), step=0, evaluation=0, done=False):
+        robots = self.clock.members[agent_id].robot_ids
+        k = len(robots)
+        act = Act(tick, robots, np.tile(np.asarray(command, float), (k, 1)),
+                  np.full(k, evaluation, np.int64), np.full(k, step, np.int64),
+                  np.full(k, done))  # fmt: skip
+        return self.handle(ActIn(agent_id, act))
+
+    def member(self, agent_id):
+        return self.clock.members[agent_id]
+
+    def loop_of(self, agent_id):
+        return self.shards.loops[self.member(agent_id).shard]
+
+    def xy(self, agent_id):
+        h = self.shards.hosted[agent_id]
+        return self.shards.loops[h.shard].world.xy[h.slots]
 
 
-def test_isolated_agents_step_on_their_own_at_most_one_tick_ahead(router_session):
-    node, keys, sent = make_node(router_session, "isolated", {"a": (0, 1), "b": (2, 3)})
-    node._advance()
-    assert sorted(sent) == [("a", 0), ("b", 0)]
-    sent.clear()
-    act(node, keys, "a", 0)
-    assert sent == [("a", 1)]  # a's robots stepped while b still computes
-    assert node.tick == 0
-    act(node, keys, "a", 1)
-    assert sent == [("a", 1)]  # a is a tick ahead of b: it waits
-    act(node, keys, "b", 0)
+def test_isolated_agents_step_on_their_own_at_most_one_tick_ahead():
+    h = Harness("isolated", {"a": (0, 1), "b": (2, 3)}, own_shard_robots=1)
+    assert sorted(h.sent) == [("a", 0), ("b", 0)]
+    h.sent.clear()
+    h.act("a", 0)
+    assert h.sent == [("a", 1)]  # a's robots stepped while b still computes
+    assert h.clock.tick == 0
+    h.act("a", 1)
+    assert h.sent == [("a", 1)]  # a is a tick ahead of b: it waits
+    h.act("b", 0)
     # b steps, the barrier reaches tick 1, and a (whose act of tick 1 is in) steps at once
-    assert sent == [("a", 1), ("b", 1), ("a", 2)]
-    assert node.tick == 1
-    shard_a, shard_b = node.members["a"].shard, node.members["b"].shard
-    assert shard_a is not shard_b and (shard_a.tick, shard_b.tick) == (2, 1)
+    assert h.sent == [("a", 1), ("b", 1), ("a", 2)]
+    assert h.clock.tick == 1
+    a, b = h.member("a"), h.member("b")
+    assert a.shard != b.shard
+    assert (h.clock.shards[a.shard].tick, h.clock.shards[b.shard].tick) == (2, 1)
     # every robot moved once per step it was stepped, and only then
-    assert np.allclose(shard_b.trans[node.members["b"].index], 1.0)
+    assert np.allclose(h.loop_of("b").trans[h.shards.hosted["b"].slots], 1.0)
 
 
-def test_a_shared_arena_waits_for_every_agent(router_session):
-    node, keys, sent = make_node(router_session, "shared", {"a": (0,), "b": (1,)})
-    node._advance()
-    sent.clear()
-    act(node, keys, "a", 0)
-    assert sent == []
-    act(node, keys, "b", 0)
-    assert sorted(sent) == [("a", 1), ("b", 1)]
-    assert node.tick == 1 and node.members["a"].shard is node.members["b"].shard
+def test_a_shared_arena_waits_for_every_agent():
+    h = Harness("shared", {"a": (0,), "b": (1,)})
+    h.sent.clear()
+    h.act("a", 0)
+    assert h.sent == []
+    h.act("b", 0)
+    assert sorted(h.sent) == [("a", 1), ("b", 1)]
+    assert h.clock.tick == 1 and h.member("a").shard == h.member("b").shard
 
 
-def test_small_agents_of_an_isolated_arena_share_a_shard(router_session):
-    node, keys, sent = make_node(
-        router_session, "isolated", {"a": (0,), "b": (1,), "c": (2, 3, 4)}, own_shard_robots=3
-    )
-    a, b, c = (node.members[x] for x in "abc")
-    assert a.shard is b.shard and c.shard is not a.shard
-    node._advance()
-    sent.clear()
-    act(node, keys, "a", 0)
-    act(node, keys, "c", 0)
-    assert sent == [("c", 1)]
-    act(node, keys, "b", 0)
-    assert sorted(sent[1:]) == [("a", 1), ("b", 1)]
+def test_small_agents_of_an_isolated_arena_share_a_shard():
+    h = Harness("isolated", {"a": (0,), "b": (1,), "c": (2, 3, 4)}, own_shard_robots=3)
+    a, b, c = (h.member(x) for x in "abc")
+    assert a.shard == b.shard and c.shard != a.shard
+    h.sent.clear()
+    h.act("a", 0)
+    h.act("c", 0)
+    assert h.sent == [("c", 1)]
+    h.act("b", 0)
+    assert sorted(h.sent[1:]) == [("a", 1), ("b", 1)]
 
 
-def test_an_agent_that_misses_its_act_is_left_out_probed_and_taken_back(router_session):
-    node, keys, sent = make_node(
-        router_session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5
-    )
-    node._advance()
-    act(node, keys, "b", 0)
-    sent.clear()
-    a, b = node.members["a"], node.members["b"]
-    assert b.deadline > a.deadline  # b's sense of tick 1 went out after a's of tick 0
-    node._expire((a.deadline + b.deadline) / 2)
-    assert not a.in_barrier and b.in_barrier
-    node._advance()  # the barrier is b's alone now
-    assert node.tick == 1
-    node._probe(b.deadline - 1e-9)
-    probe = [t for who, t in sent if who == "a"]
+def test_an_agent_that_misses_its_act_is_left_out_probed_and_taken_back():
+    h = Harness("isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5, own_shard_robots=1)
+    h.act("b", 0)
+    h.sent.clear()
+    a, b = h.member("a"), h.member("b")
+    h.now = 0.1
+    assert b.deadline >= a.deadline
+    h.timer(0.55)  # a's act of tick 0 is overdue (b's of tick 1 too, if it went out at 0)
+    assert not a.in_barrier
+    h.timer(0.55 + HOUSEKEEPING_S)
+    probe = [t for who, t in h.sent if who == "a"]
     assert probe and probe[0] > 0  # never the tick a missed: its late act is not the answer
-    act(node, keys, "a", 0)
-    assert not a.in_barrier
-    before = list(sent)
-    act(node, keys, "a", probe[0])
+    h.act("a", 0)
+    assert not a.in_barrier  # the late act of tick 0 is not the probe's answer
+    before = list(h.sent)
+    h.act("a", probe[0])
     assert a.in_barrier
-    new = [t for who, t in sent[len(before) :] if who == "a"]
-    assert new and new[0] > probe[0] and new[0] >= node._barrier_tick()
-    assert node.drops.counts == {}
+    new = [t for who, t in h.sent[len(before) :] if who == "a"]
+    assert new and new[0] > probe[0]
+    assert h.clock.drops.counts == {}
 
 
-def test_an_agent_that_leaves_releases_the_barrier(router_session):
-    node, keys, sent = make_node(router_session, "isolated", {"a": (0,), "b": (1,)})
-    node._advance()
-    act(node, keys, "a", 0)
-    act(node, keys, "a", 1)
-    sent.clear()
-    node._handle(("alive", zenoh.SampleKind.DELETE, keys.agent_alive("b", (1,))))
-    node._advance()
-    assert sent == [("a", 2)] and node.tick == 2  # a stepped ticks 0 and 1
+def test_an_agent_that_leaves_releases_the_barrier():
+    h = Harness("isolated", {"a": (0,), "b": (1,)}, own_shard_robots=1)
+    h.act("a", 0)
+    h.act("a", 1)
+    h.sent.clear()
+    h.handle(Left("b"))
+    assert h.sent == [("a", 2)] and h.clock.tick == 2  # a stepped ticks 0 and 1
 
 
-def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step(router_session):
-    node, keys, _ = make_node(router_session, "isolated", {"a": (0,), "b": (1,)})
-    traced = catch_traces(node)
-    node._advance()
+def test_a_second_act_for_one_step_or_an_act_of_another_tick_is_dropped():
+    h = Harness("shared", {"a": (0,), "b": (1,)})
+    h.act("a", 0, command=(1.0, 0.0))
+    h.act("a", 0, command=(-1.0, 0.0))  # a duplicate before the shard steps: not taken
+    h.act("a", 7)
+    h.act("b", 0)
+    assert h.clock.drops.counts == {"duplicate-act": 1, "stale-act": 1}
+    assert h.loop_of("a").trans[h.shards.hosted["a"].slots][0] == pytest.approx(1.0)
+
+
+def test_evaluation_ends_are_traced_with_the_tick_of_their_last_step():
+    h = Harness("isolated", {"a": (0,), "b": (1,)}, own_shard_robots=1)
     for t in range(STEPS):
-        act(node, keys, "a", t, step=t)
-        assert len(traced) == (t == STEPS - 1)  # a's evaluation ends before b steps
-        act(node, keys, "b", t, step=t)
-    got = sorted((tr.robot_id, tr.evaluation, tr.tick) for tr in traced)
+        h.act("a", t, step=t)
+        assert len(h.traced) == (t == STEPS - 1)  # a's evaluation ends before b steps
+        h.act("b", t, step=t)
+    got = sorted((e.robot_id, e.evaluation, e.tick) for e in h.traced)
     assert got == [(0, 0, STEPS - 1), (1, 0, STEPS - 1)]
-    start = node.world.arena.start_xy
-    for m in node.members.values():  # protocol paper: back at the start for the next one
-        assert np.allclose(m.shard.world.xy[m.index], start)
+    start = h.shards.world.arena.start_xy
+    for agent in "ab":  # protocol paper: back at the start for the next one
+        assert np.allclose(h.xy(agent), start)
 
 
-def test_an_evaluation_whose_last_act_came_too_late_still_ends_once(router_session):
-    node, keys, sent = make_node(
-        router_session, "isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5
-    )
-    traced = catch_traces(node)
-    node._advance()
+def test_an_evaluation_whose_last_act_came_too_late_still_ends_once():
+    h = Harness("isolated", {"a": (0,), "b": (1,)}, act_timeout_s=0.5, own_shard_robots=1)
     for t in range(STEPS - 1):
-        act(node, keys, "a", t, step=t)
-        act(node, keys, "b", t, step=t)
-    a = node.members["a"]
-    node._expire(a.deadline)  # a misses the act of its evaluation's last step
+        h.now += 0.001
+        h.act("a", t, step=t)
+        h.now += 0.001
+        h.act("b", t, step=t)
+    a, b = h.member("a"), h.member("b")
+    assert a.deadline < b.deadline
+    h.sent.clear()
+    h.timer(a.deadline)  # a misses the act of its evaluation's last step, and is probed
     assert not a.in_barrier
-    act(node, keys, "b", STEPS - 1, step=STEPS - 1)
-    act(node, keys, "a", STEPS - 1, step=STEPS - 1)  # late: not taken
-    assert [(tr.robot_id, tr.evaluation) for tr in traced] == [(1, 0)]
-    sent.clear()
-    node._probe(a.probed_at + 1.0)
-    (probe,) = [t for who, t in sent if who == "a"]
-    act(node, keys, "a", probe, step=0, evaluation=1)  # the agent went on to evaluation 1
+    (probe,) = [t for who, t in h.sent if who == "a"]
+    assert probe > STEPS - 1
+    h.act("b", STEPS - 1, step=STEPS - 1)
+    h.act("a", STEPS - 1, step=STEPS - 1)  # late: not taken
+    assert [(e.robot_id, e.evaluation) for e in h.traced] == [(1, 0)]
+    h.act("a", probe, step=0, evaluation=1)  # the agent went on to evaluation 1
     assert a.in_barrier
-    tick, b = a.sent_tick, node.members["b"]
-    act(node, keys, "a", tick, step=1, evaluation=1)
-    act(node, keys, "b", b.sent_tick, step=0, evaluation=1)  # the barrier passes `tick`
-    assert a.shard.tick == tick + 1
-    assert [(tr.robot_id, tr.evaluation, tr.tick) for tr in traced][1:] == [(0, 0, tick)]
-    act(node, keys, "a", tick + 1, step=2, evaluation=1)
-    act(node, keys, "b", b.sent_tick, step=1, evaluation=1)
-    assert a.shard.tick == tick + 2 and len(traced) == 2
+    tick = a.sent_tick
+    h.act("a", tick, step=1, evaluation=1)
+    h.act("b", b.sent_tick, step=0, evaluation=1)  # the barrier passes `tick`
+    assert h.clock.shards[a.shard].tick == tick + 1
+    assert [(e.robot_id, e.evaluation, e.tick) for e in h.traced][1:] == [(0, 0, tick)]
+    h.act("a", tick + 1, step=2, evaluation=1)
+    h.act("b", b.sent_tick, step=1, evaluation=1)
+    assert h.clock.shards[a.shard].tick == tick + 2 and len(h.traced) == 2
 
 
-def test_a_trace_the_observer_leaves_unconfirmed_is_sent_again_until_confirmed(router_session):
-    node, keys, _ = make_node(router_session, "shared", {"a": (0,)})
-    traced = catch_traces(node)
-
-    def evaluations():
-        return [tr.evaluation for tr in traced]
-
-    node._history = Pending(10, resend_after_s=0.05, resend_max_s=0.05)
-    node._advance()
-    for t in range(STEPS):
-        act(node, keys, "a", t, step=t)
-    assert evaluations() == [0]
-
-    def one_second_later():
-        time.sleep(0.06)
-        node._status_time -= 1.0
-        node._each_second()
-
-    one_second_later()
-    assert evaluations() == [0]  # no observer there: it gets every trace when it comes
-    node._handle(("observer", True))
-    assert evaluations() == [0, 0]
-    one_second_later()
-    assert evaluations() == [0, 0, 0]  # it is there, and lacks it: lost on the way, it seems
-    node._handle(("progress", "", codec.encode(ObserverProgress({0: 1}))))
-    one_second_later()
-    assert evaluations() == [0, 0, 0]  # written: no more
-    node._handle(("observer", True))  # a restarted observer's token, before its old one goes
-    node._handle(("observer", False))
-    for t in range(STEPS, 2 * STEPS):
-        act(node, keys, "a", t, step=t - STEPS, evaluation=1)
-    assert evaluations() == [0, 0, 0, 1]
-    one_second_later()
-    assert evaluations() == [0, 0, 0, 1, 1]  # an observer is there still
-
-
-def test_snapshots_hold_every_robot_after_the_same_tick_though_shards_run_ahead(router_session):
-    node, keys, _ = make_node(router_session, "isolated", {"a": (0,), "b": (1,)}, snapshot_every=1)
-    after: dict[tuple[int, int], np.ndarray] = {}  # (robot, tick) -> position after that step
-    for m in node.members.values():
-        shard, original = m.shard, m.shard.step
-
-        def step(*, _shard=shard, _original=original, _rid=m.robot_ids[0], _i=m.index, **kw):
-            tick = _shard.tick
-            ended = _original(**kw)
-            after[(_rid, tick)] = _shard.world.xy[_i][0].copy()
-            return ended
-
-        shard.step = step
-    snaps = []
-
-    class Pub:
-        def put(self, payload):
-            snaps.append(codec.decode(payload, "snapshot"))
-
-    node._snapshot_pub = Pub()
-    node._advance()
-    turn = [0.0, 5.0, -5.0, 10.0, 0.0, -10.0]
-    act(node, keys, "a", 0, command=(2.0, turn[0]))
+def test_ticks_pass_only_when_every_stepping_shard_stepped_them():
+    """What a snapshot relies on: when tick t is passed, every shard's last step is t (the
+    shard that runs ahead steps t + 1 only after)."""
+    h = Harness("isolated", {"a": (0,), "b": (1,)}, own_shard_robots=1)
+    a_shard, b_shard = h.member("a").shard, h.member("b").shard
+    h.act("a", 0)
     for t in range(5):  # a's act of t + 1 is in when b's of t comes: a steps right after b
-        act(node, keys, "a", t + 1, command=(2.0, turn[t + 1]))
-        act(node, keys, "b", t, command=(1.0, -turn[t]))
-        assert node.members["a"].shard.tick == t + 2
-    assert [s.tick for s in snaps] == list(range(5))
-    for s in snaps:
-        assert s.robot_ids == (0, 1)
-        for row, rid in enumerate(s.robot_ids):
-            assert np.array_equal(s.xy[row], after[(rid, s.tick)])
+        h.act("a", t + 1)
+        h.act("b", t)
+    last: dict[int, int] = {}
+    passed = []
+    for c in h.log:
+        if isinstance(c, Step):
+            last[c.shard] = c.tick
+        elif type(c).__name__ == "Ticked":
+            assert last == {a_shard: c.tick, b_shard: c.tick}
+            passed.append(c.tick)
+    assert passed == list(range(5)) and last == {a_shard: 5, b_shard: 4}
+
+
+def test_robots_that_join_before_the_start_enter_in_robot_id_order():
+    h = Harness("shared", {}, start_robots=3)
+    for agent, robots in (("c", (2,)), ("a", (0,)), ("b", (1,))):
+        h.handle(Joined(agent, robots))
+        assert (h.clock.started, h.sent) == (agent == "b", [] if agent != "b" else h.sent)
+    assert [h.shards.hosted[x].slots[0] for x in "abc"] == [0, 1, 2]
+    assert sorted(h.sent) == [("a", 0), ("b", 0), ("c", 0)]
+
+
+def test_a_start_that_waits_too_long_goes_on_with_the_robots_there():
+    h = Harness("isolated", {"a": (0,)}, start_robots=2, start_timeout_s=5.0)
+    h.timer(4.9)
+    assert h.sent == [] and not h.clock.started
+    h.timer(5.0)
+    assert h.sent == [("a", 0)] and h.clock.started
+
+
+def test_a_token_for_a_robot_another_agent_hosts_is_dropped():
+    h = Harness("shared", {"a": (0,)})
+    h.handle(Joined("b", (0,)))
+    assert h.clock.drops.counts == {"robot-taken": 1} and "b" not in h.clock.members
+
+
+def test_the_realtime_clock_sends_every_tick_and_steps_a_period_later():
+    h = Harness("shared", {"a": (0,)}, clock="realtime", rate_hz=10.0)
+    h.timer(0.0)
+    assert h.sent == [("a", 0)] and h.steps == []
+    h.act("a", 0, command=(1.0, 0.0))
+    h.act("a", 0, command=(0.5, 0.0))  # the latest command wins
+    h.timer(0.05)
+    assert h.steps == []
+    h.timer(0.1)
+    assert h.steps == [(0, 0)] and h.sent[-1] == ("a", 1)
+    assert h.loop_of("a").trans[0] == pytest.approx(0.5)
+    h.timer(0.2)  # no act since: the robot keeps its command
+    assert h.loop_of("a").trans[0] == pytest.approx(0.5) and h.ticked == [0, 1]
+
+
+# -- the lockstep invariants, under random event orders -----------------------------------------
+@st.composite
+def scenarios(draw):
+    agents = draw(st.integers(2, 4))
+    sizes = draw(st.lists(st.integers(1, 3), min_size=agents, max_size=agents))
+    mode = draw(st.sampled_from(["isolated", "shared"]))
+    own = draw(st.integers(1, 3))
+    moves = draw(
+        st.lists(
+            st.tuples(st.sampled_from(["act", "late", "dup", "timer", "leave", "join"]),
+                      st.integers(0, agents - 1)),
+            min_size=20, max_size=120,
+        )
+    )  # fmt: skip
+    return agents, sizes, mode, own, moves
+
+
+# found by this test: a lagging shard rejoined at its own old tick while no shard stepped,
+# and the barrier went back in time (the world's ticks 11 to 14 passed twice)
+REJOIN_BEHIND = (
+    3,
+    [3, 1, 3],
+    "isolated",
+    2,
+    [
+        ("act", 0),
+        ("act", 0),
+        ("act", 0),
+        ("act", 0),
+        ("act", 0),
+        ("leave", 0),
+        ("late", 2),
+        ("timer", 1),
+        ("leave", 2),
+        ("dup", 0),
+        ("timer", 2),
+        ("act", 2),
+        ("join", 2),
+        ("join", 0),
+        ("act", 1),
+        ("dup", 1),
+        ("timer", 2),
+        ("act", 1),
+        ("dup", 1),
+        ("late", 1),
+        ("act", 2),
+        ("join", 0),
+        ("leave", 2),
+        ("leave", 2),
+        ("act", 1),
+        ("dup", 1),
+        ("late", 1),
+        ("join", 1),
+        ("join", 0),
+        ("act", 1),
+        ("join", 2),
+        ("join", 0),
+        ("dup", 1),
+        ("late", 2),
+        ("join", 0),
+        ("dup", 0),
+        ("timer", 2),
+        ("dup", 2),
+        ("act", 2),
+        ("late", 0),
+        ("act", 1),
+        ("act", 1),
+        ("late", 2),
+        ("join", 1),
+        ("leave", 1),
+        ("act", 0),
+        ("dup", 1),
+        ("act", 1),
+        ("leave", 1),
+        ("act", 1),
+        ("join", 0),
+        ("timer", 1),
+        ("act", 0),
+        ("dup", 0),
+        ("timer", 0),
+        ("late", 0),
+        ("leave", 1),
+        ("join", 0),
+        ("timer", 1),
+        ("late", 2),
+        ("act", 0),
+        ("join", 1),
+        ("dup", 0),
+        ("leave", 0),
+        ("late", 0),
+        ("dup", 1),
+        ("leave", 1),
+        ("late", 0),
+        ("dup", 2),
+        ("late", 2),
+        ("join", 1),
+        ("leave", 2),
+        ("timer", 0),
+        ("leave", 1),
+        ("timer", 0),
+        ("join", 0),
+        ("leave", 0),
+        ("dup", 2),
+        ("leave", 1),
+    ],
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(scenarios())
+@example(REJOIN_BEHIND)
+def test_random_event_orders_keep_the_lockstep_invariants(scenario):
+    """Read off the command stream: never two acts taken for one robot's step (of one
+    placement); every act taken is stepped, at its own tick, before its agent's next act is
+    taken (no step skipped, none repeated); a shard steps its ticks in order; the world's
+    ticks pass in order, each once; and no shard that waits for acts has stepped more than
+    one tick ahead of the barrier (a shard may wait further ahead after a probe, but it steps
+    only at the barrier's tick)."""
+    n, sizes, mode, own, moves = scenario
+    firsts = np.cumsum([0, *sizes])
+    plan = {f"g{i}": tuple(range(firsts[i], firsts[i + 1])) for i in range(n)}
+    h = Harness(mode, plan, own_shard_robots=own, act_timeout_s=0.3)
+    shard_of = {a: h.member(a).shard for a in plan}
+    taken: set[tuple[str, int]] = set()
+    unstepped: dict[str, int] = {}  # agent -> tick of its taken act not stepped yet
+    last_step: dict[int, int] = {}
+    passed: list[int] = []
+
+    def check(commands):
+        for c in commands:
+            name = type(c).__name__
+            if name == "Place":
+                shard_of[c.agent_id] = c.shard
+                taken.difference_update({k for k in taken if k[0] == c.agent_id})
+            elif name == "Remove":
+                unstepped.pop(c.agent_id, None)
+            elif name == "Take":
+                key = (c.agent_id, c.act.tick)
+                assert key not in taken, f"two acts taken for {key}"
+                assert c.agent_id not in unstepped, f"{c.agent_id}'s act of {unstepped} skipped"
+                taken.add(key)
+                unstepped[c.agent_id] = c.act.tick
+            elif name == "Ticked":
+                assert not passed or c.tick > passed[-1], f"tick {c.tick} after {passed[-1]}"
+                passed.append(c.tick)
+            elif name == "Step":
+                assert c.tick > last_step.get(c.shard, -1)
+                last_step[c.shard] = c.tick
+                for agent, tick in list(unstepped.items()):
+                    if shard_of[agent] == c.shard:
+                        assert tick == c.tick, f"{agent}'s act of {tick} stepped at {c.tick}"
+                        del unstepped[agent]
+        clock = h.clock
+        barrier = clock._barrier_tick()
+        for s in clock._stepping:
+            if last_step.get(s) == clock.shards[s].tick - 1:  # where its last step took it
+                assert clock.shards[s].tick <= barrier + 1
+
+    for move, i in moves:
+        agent = f"g{i}"
+        if move == "join":
+            check(h.handle(Joined(agent, plan[agent])))
+            continue
+        m = h.clock.members.get(agent)
+        if move == "leave":
+            check(h.handle(Left(agent)))
+        elif move == "timer":
+            check(h.timer(h.now + 0.35))
+        elif m is not None:
+            tick = {"act": m.sent_tick, "dup": m.sent_tick, "late": m.sent_tick - 1}[move]
+            check(h.act(agent, tick))
+            if move == "dup":
+                check(h.act(agent, tick))

@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import queue
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -23,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from operations.processes import Child, free_port, stop_all, wait_ready
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.files import die_with_parent
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import Act, Sense, WorldStatus
 
@@ -33,37 +31,13 @@ RUN_ID = "bench"
 
 
 def _free_endpoint() -> str:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
-def _spawn(args: list[str], log: Path) -> subprocess.Popen:
-    fh = open(log, "ab")  # noqa: SIM115 - handed to the child
-    proc = subprocess.Popen(
-        [sys.executable, *args],
-        stdout=fh,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        start_new_session=True,
-        preexec_fn=die_with_parent,
-    )
-    fh.close()
-    return proc
-
-
-def _stop(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            os.kill(p.pid, signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            os.kill(p.pid, signal.SIGKILL)
-            p.wait(timeout=10)
+def _spawn(args: list[str], log: Path) -> Child:
+    child = Child(log.stem, [sys.executable, *args], log)
+    child.start()
+    return child
 
 
 def _measure(endpoint: str, robots: int, seconds: float, startup_s: float) -> float:
@@ -101,13 +75,13 @@ _CONFIG = (
 
 def _start(
     tmpd: Path, endpoint: str, agents: int, per_agent: int, *, null: bool, observer: bool = False
-) -> list[subprocess.Popen]:
+) -> list[Child]:
     """A world, an `observer` if asked (second in the list), and `agents` agent processes of
     `per_agent` robots (null ones: no compute)."""
     cfg = tmpd / "config.toml"
     cfg.write_text(_CONFIG)
     if null:
-        world_args = ["-m", "experiments.bench_swarm", "null-world", "--listen", endpoint]
+        world_args = ["-m", "benchmarks.swarm", "null-world", "--listen", endpoint]
     else:
         world_args = [
             "-m",
@@ -125,18 +99,19 @@ def _start(
         ]
     procs = [_spawn(world_args, tmpd / "world.log")]
     try:
-        _wait_file(tmpd / "world.log", b"READY", 60)
+        wait_ready(procs[0], "READY", 60)
         if observer:
             observer_args = ["-m", "observer", "--run-id", RUN_ID, "--out", str(tmpd / "out")]
             observer_args += ["--config", str(cfg), "--robots", str(agents * per_agent)]
-            procs.append(_spawn([*observer_args, "--connect", endpoint], tmpd / "observer.log"))
-            _wait_file(tmpd / "observer.log", b"READY", 60)
+            observer_args += ["--fitness", "curiosity", "--connect", endpoint]
+            procs.append(_spawn(observer_args, tmpd / "observer.log"))
+            wait_ready(procs[1], "READY", 60)
         for i in range(agents):
             first = str(i * per_agent)
             if null:
                 args = [
                     "-m",
-                    "experiments.bench_swarm",
+                    "benchmarks.swarm",
                     "null-agent",
                     "--robot-id",
                     first,
@@ -164,7 +139,7 @@ def _start(
                 ]
             procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
     except BaseException:
-        _stop(procs[::-1])
+        stop_all(procs[::-1], grace_s=15)
         raise
     return procs
 
@@ -179,16 +154,7 @@ def bench_point(agents: int, per_agent: int, *, null: bool, seconds: float = 8.0
             ticks = _measure(endpoint, robots, seconds, startup_s=60 + 0.5 * agents)
             return ticks * robots
         finally:
-            _stop(procs[::-1])
-
-
-def _wait_file(path: Path, word: bytes, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists() and word in path.read_bytes():
-            return
-        time.sleep(0.05)
-    raise RuntimeError(f"{path} never said {word!r}")
+            stop_all(procs[::-1], grace_s=15)
 
 
 SWARM_POINTS = ((1, 1), (8, 1), (32, 1), (64, 1), (2, 64), (8, 16))
@@ -256,7 +222,7 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                 if started is None:
                     if len(status.robot_ids) >= agents:
                         started = now
-                        rss0 = [_rss_mb(p.pid) for p in procs]
+                        rss0 = [_rss_mb(p.proc.pid) for p in procs]
                         tick0 = status.tick
                     elif now > deadline:
                         raise RuntimeError("the soak swarm did not come up")
@@ -274,7 +240,7 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                     }
                 if now - started >= minutes * 60:
                     break
-            rss1 = [_rss_mb(p.pid) for p in procs]
+            rss1 = [_rss_mb(p.proc.pid) for p in procs]
             growth = [100 * (b - a) / a for a, b in zip(rss0, rss1, strict=True) if a > 0]
             elapsed = samples[-1][0]
             last = samples[-1][1]
@@ -297,7 +263,7 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                 "tick_ms_p99": round(float(np.max(p99s)), 2),
             }
         finally:
-            _stop(procs[::-1])
+            stop_all(procs[::-1], grace_s=15)
 
 
 # -- the null processes ----------------------------------------------------------------------
@@ -416,7 +382,7 @@ def null_agent(endpoint: str, first: int, k: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.bench_swarm")
+    p = argparse.ArgumentParser(prog="python -m benchmarks.swarm")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("null-world")
     w.add_argument("--listen", required=True)

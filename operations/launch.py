@@ -13,31 +13,29 @@ those, is stopped by pid. The exit status says whether the run completed.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
 import queue
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table
-from experiments.secure import GRANTS_FILE, check_secret_modes
+from operations.processes import Child, free_port, stop_all, wait_ready
+from operations.secure import GRANTS_FILE, check_secret_modes
 from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
-from swarm_protocol.files import EXIT_WRITE_FAILED, die_with_parent, write_atomic
+from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys, agent_plan
 from swarm_protocol.messages import ObserverProgress
@@ -119,45 +117,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-@dataclass
-class Child:
-    name: str
-    cmd: list[str]
-    log: Path
-    proc: subprocess.Popen | None = None
-    restarts: int = 0
-    finished: bool = False
-    history: list[int] = field(default_factory=list)
-    on_start: object = None
-    restart_cmd: list[str] | None = None  # the command of a restart, if not `cmd`
-
-    def start(self) -> None:
-        self.log.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(self.log, "ab")  # noqa: SIM115 - the child owns it; closed when it exits
-        cmd = self.cmd if self.restarts == 0 or self.restart_cmd is None else self.restart_cmd
-        self.proc = subprocess.Popen(
-            cmd,
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,  # Ctrl-C reaches the launcher, which stops the children
-            preexec_fn=die_with_parent,  # and if the launcher dies, they die with it
-        )
-        fh.close()
-        if self.on_start is not None:
-            self.on_start()
-
-    @property
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
     cfg, extras = load_config(args.config, extra_sections=EXTRA_TABLES)
     saved = extras.get("swarm", {})
@@ -205,6 +164,12 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
 
 def prepare(out: Path, cfg: ExperimentConfig, swarm: dict, force: bool) -> bool:
     path = out / "config.toml"
+    if (out / "visits").is_dir() or (out / "checkpoints").is_dir():
+        raise ConfigError(
+            f"{out} was written by an older curiosity-swarm (visits/ and checkpoints/ instead "
+            "of one run directory per robot, <arena>/<fitness>/run-<NN>); it cannot be "
+            "resumed by this version: choose another --out"
+        )
     if path.exists():
         old = tomllib.loads(path.read_text())
         old.pop("meta", None)
@@ -217,36 +182,6 @@ def prepare(out: Path, cfg: ExperimentConfig, swarm: dict, force: bool) -> bool:
     n = swarm["agents"] * swarm["robots_per_agent"]
     path.write_text(to_toml(cfg, swarm=swarm, meta=meta_table(cfg.run.seed, n)))
     return False
-
-
-def wait_ready(child: Child, word: str, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if child.log.exists() and word.encode() in child.log.read_bytes():
-            return
-        if not child.alive:
-            raise RuntimeError(
-                f"{child.name} exited ({child.proc.returncode}) before it was "
-                f"ready; see {child.log}"
-            )
-        time.sleep(0.05)
-    raise RuntimeError(f"{child.name} not ready after {timeout_s:.0f} s; see {child.log}")
-
-
-def stop_all(children: list[Child], grace_s: float = 10.0) -> None:
-    """SIGINT, then SIGKILL after `grace_s`, to the children this launcher started."""
-    running = [c for c in children if c.alive]
-    for c in running:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(c.proc.pid, signal.SIGINT)
-    deadline = time.monotonic() + grace_s
-    for c in running:
-        try:
-            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(c.proc.pid, signal.SIGKILL)
-            c.proc.wait(timeout=10)
 
 
 def check_secure(secure: Path, plan: dict[str, tuple[int, ...]]) -> str:
@@ -351,7 +286,7 @@ def run(args: argparse.Namespace) -> int:
                 "--config",
                 config,
                 "--checkpoint-dir",
-                str(out / "checkpoints"),
+                str(out),
                 "--observer-wait",
                 str(args.observer_wait),
                 "--agent-id",

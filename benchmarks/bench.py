@@ -208,7 +208,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiments.bench_swarm import soak_rows, swarm_rows  # the shell module: zenoh
+    from benchmarks.swarm import soak_rows, swarm_rows  # the shell module: zenoh
 
     benches = {
         "world": world_rows,

@@ -1,5 +1,11 @@
 """``python -m experiments report DIR``: Table 1 beside the paper's, the paper's claims with
-rank tests, what the runs say about the model, and Fig. 3, in ``DIR/report/``."""
+rank tests, what the runs say about the model, and Fig. 3, in ``DIR/report/``.
+
+DIR is a replicate directory or a swarm's run directory: both hold one run directory per
+robot (``<arena>/<fitness>/run-<NN>``) and a ``config.toml``, and their numbers come from the
+same function (`observer.summary`). A swarm's robots are runs of one fitness in one arena;
+the paper's columns are shown beside ours where the arena and the fitness match.
+"""
 
 from __future__ import annotations
 
@@ -15,25 +21,23 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import mannwhitneyu
 
-from experiments.analysis import (
-    SUMMARY_COLUMNS,
+from analysis.figures import fitness_curves, visit_maps
+from experiments.config import load_config
+from experiments.provenance import read_sessions
+from observer.metrics import SELECTIONS, goal_stats, mean_std
+from observer.summary import (
     RunData,
     coarse_cells,
     discover_jobs,
     load_run,
     run_counts,
-    run_metrics,
-    summarise,
-    write_csv,
+    write_summary,
 )
-from experiments.config import load_config
-from experiments.figures import fitness_curves, visit_maps
-from experiments.provenance import read_sessions
-from observer.metrics import SELECTIONS, goal_stats, mean_std
 from swarm_protocol.errors import ConfigError
-from world_server.arena import load_arena
+from swarm_protocol.files import arena_label
 
 PAPER_FITNESSES = ("curiosity", "discovery", "displacement", "novelty")
+EXTRA_TABLES = ("experiment", "swarm", "meta")  # not model tables: a replicate's or a swarm's
 
 
 @dataclass(frozen=True)
@@ -145,14 +149,17 @@ CLAIMS = (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "report", help="write DIR/report/ from a replicate directory", description=__doc__
+        "report",
+        help="write DIR/report/ from a replicate or swarm run directory",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("directory", type=Path)
     p.set_defaults(run=run)
 
 
 def paper_table() -> dict[tuple, tuple[float, float]]:
-    text = resources.files("experiments.data").joinpath("table1.csv").read_text()
+    text = resources.files("analysis.data").joinpath("table1.csv").read_text()
     return {
         (r["selection"], r["fitness"], r["arena"], int(r["l"])): (float(r["mean"]), float(r["std"]))
         for r in csv.DictReader(text.splitlines())
@@ -162,18 +169,18 @@ def paper_table() -> dict[tuple, tuple[float, float]]:
 def run(args: argparse.Namespace) -> int:
     root = Path(args.directory)
     if not (root / "config.toml").exists():
-        raise ConfigError(f"{root}: not a replicate directory (no config.toml)")
+        raise ConfigError(f"{root}: not a run directory (no config.toml)")
     started = time.perf_counter()
-    cfg, extras = load_config(root / "config.toml", extra_sections=("experiment", "meta"))
+    cfg, extras = load_config(root / "config.toml", extra_sections=EXTRA_TABLES)
     jobs = discover_jobs(root)
     if not jobs:
         raise ConfigError(f"{root}: no runs with results yet")
-    runs = [load_run(root, j) for j in jobs]
+    specs = extras.get("experiment", {}).get("arenas", [cfg.world.arena])
+    arenas_by_label = {arena_label(a): a for a in specs}
+    runs = [load_run(root, j, arenas_by_label) for j in jobs]
     out = root / "report"
     out.mkdir(exist_ok=True)
-    per_run = [row for r in runs for row in run_metrics(r, cfg.metrics)]
-    summary = summarise(per_run)
-    write_csv(root / "summary.csv", summary, SUMMARY_COLUMNS)
+    per_run, summary = write_summary(root, cfg.metrics, runs=runs)
     arenas = sorted({j.arena for j in jobs}, key=lambda a: (a != "medium", a))
     fitnesses = [f for f in PAPER_FITNESSES if any(j.fitness == f for j in jobs)]
     fitnesses += sorted({j.fitness for j in jobs} - set(fitnesses))
@@ -183,12 +190,12 @@ def run(args: argparse.Namespace) -> int:
     (out / "claims.md").write_text(
         claims_md(per_run, runs, cfg.metrics.cell_sides[0], cfg.metrics.levels)
     )
-    (out / "model.md").write_text(model_md(runs, arenas, fitnesses, cfg.metrics))
+    (out / "model.md").write_text(model_md(runs, fitnesses, cfg.metrics))
     figures = []
     side = cfg.metrics.cell_sides[0]
     level = max(cfg.metrics.levels)
     for arena_name in arenas:
-        arena = load_arena(arena_name)
+        arena = next(r.arena for r in runs if r.job.arena == arena_name)
         grid = arena.grid(side)
         maps = {sel: {} for sel in SELECTIONS}
         curves = {}
@@ -335,7 +342,7 @@ def claims_md(
     return "\n".join(lines)
 
 
-def model_md(runs: list[RunData], arenas: list[str], fitnesses: list[str], metrics) -> str:
+def model_md(runs: list[RunData], fitnesses: list[str], metrics) -> str:
     side = metrics.cell_sides[0]
     lines = [
         "# What the runs say about the model",
@@ -350,8 +357,8 @@ def model_md(runs: list[RunData], arenas: list[str], fitnesses: list[str], metri
         "reach goal % | first reach (median eval) |",
         "|" + "---|" * 9,
     ]
-    for a in arenas:
-        grid = load_arena(a).grid(side)
+    for a in sorted({r.job.arena for r in runs}, key=lambda a: (a != "medium", a)):
+        grid = next(r.arena for r in runs if r.job.arena == a).grid(side)
         inside = grid.inside.ravel()
         for f in fitnesses:
             rs = [r for r in runs if r.job.arena == a and r.job.fitness == f]
@@ -401,21 +408,35 @@ def _sessions_lines(root: Path) -> list[str]:
     return lines
 
 
+def _what(jobs: list, extras: dict, model: dict) -> str:
+    exp, swarm = extras.get("experiment"), extras.get("swarm")
+    if swarm is not None:
+        per = swarm.get("robots_per_agent", 1)
+        return (
+            f"a swarm of {len(jobs)} robots ({swarm.get('agents', '?')} agents x {per}), "
+            f"{', '.join(sorted({j.arena for j in jobs}))} arena ({model['world']['mode']}), "
+            f"{swarm.get('fitness', '?')}, {swarm.get('clock', '?')} clock"
+        )
+    exp = exp or {}
+    return (
+        f"{len(jobs)} runs ({', '.join(exp.get('arenas', []))} x "
+        f"{', '.join(exp.get('fitnesses', []))} x {exp.get('runs', '?')} runs)"
+    )
+
+
 def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: float) -> str:
     meta = extras.get("meta", {})
-    exp = extras.get("experiment", {})
     wall = (
         (root / "wall_time.txt").read_text().strip()
         if (root / "wall_time.txt").exists()
         else "unknown (still running, or run elsewhere)"
     )
     with open(root / "config.toml", "rb") as fh:
-        model = {k: v for k, v in tomllib.load(fh).items() if k not in ("meta", "experiment")}
+        model = {k: v for k, v in tomllib.load(fh).items() if k not in EXTRA_TABLES}
     lines = [
-        "# Replication report",
+        "# Replication report" if "swarm" not in extras else "# Swarm run report",
         "",
-        f"- runs: {len(jobs)} ({', '.join(exp.get('arenas', []))} x "
-        f"{', '.join(exp.get('fitnesses', []))} x {exp.get('runs', '?')} runs)",
+        f"- runs: {_what(jobs, extras, model)}",
         f"- command: `{meta.get('command', '?')}`",
         f"- commit: `{meta.get('git_commit', '?')}`, created {meta.get('created', '?')}",
         f"- wall time of the runs: {wall}; this report: {elapsed:.0f} s",

@@ -1,0 +1,287 @@
+"""The world's side of the experiment: robots stepped with their agents' acts, evaluations
+ended, robots reset, visits recorded, traces built. The one place this is done: the
+in-process runner drives a `WorldLoop` tick by tick, the world server one per shard from its
+clock (`world_server.clock`). No zenoh here.
+
+One step (`step`), in this order:
+
+1. every robot moves with the command of its agent's last act (`take_act`); a robot whose
+   agent sent none since the last step stands still (``hold_commands`` False: the lockstep
+   clock, the runner) or keeps its command (True: the realtime clock);
+2. the visit tracker records every robot's position and the path it achieved;
+3. evaluations end, each with its `Trace`: first those an act passed over without their last
+   step being stepped (see `take_act`), then every robot whose act was its evaluation's last
+   step (step T-1): the rule for an evaluation's end, written only here;
+4. robots whose evaluation ended start the next: under protocol ``paper`` back at the start
+   pose; under ``embodied`` where they stopped, and their senses carry that pose
+   (``start_pose``) for the agent's checkpoint;
+5. placements an act asked for (``place``: an agent resuming embodied robots) are applied,
+   with a fresh visit record, and the next sense carries the pose as the agent's receipt;
+6. the readings of the resulting poses are what the robots sense next (`sense`).
+
+Robots live in slots of the `World` (`add`, `remove`); an isolated robot's trajectory does
+not depend on its slot, nor on which other robots share its World (see `physics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_protocol.messages import Act, Sense
+from world_server.trace import Trace, VisitTracker
+from world_server.world import World
+
+
+@dataclass(frozen=True)
+class Ended:
+    """An evaluation that ended with a step: whose, which, at which tick, what was seen."""
+
+    robot_id: int
+    evaluation: int
+    tick: int
+    trace: Trace
+
+
+class WorldLoop:
+    """One World's robots, their agents' last acts, and what they did since.
+
+    ``tick`` is the tick of the next step (the tick of the senses sent for it).
+    """
+
+    def __init__(
+        self,
+        world: World,
+        *,
+        steps: int,
+        protocol: str,
+        goal_radius_units: float,
+        hold_commands: bool = False,
+        tick: int = 0,
+    ) -> None:
+        if protocol not in ("paper", "embodied"):
+            raise ValueError(f"protocol must be 'paper' or 'embodied', got {protocol!r}")
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        self.world = world
+        self.steps = steps
+        self.protocol = protocol
+        self.hold_commands = hold_commands
+        self.tracker = VisitTracker(world.arena, 0, goal_radius_units=goal_radius_units)
+        self.tick = tick
+        n = 0
+        self.readings = np.ones((n, 8))
+        self.trans = np.zeros(n)
+        self.rot = np.zeros(n)
+        self.stepped_xy = np.zeros((n, 2))
+        self.commands = np.zeros((n, 2))
+        self.robot_of = np.full(n, -1, np.int64)  # per slot: the robot there, -1 if none
+        self.step_of = np.zeros(n, np.int64)  # per slot: the step of its agent's last act
+        self.eval_of = np.zeros(n, np.int64)
+        self.done_of = np.zeros(n, bool)
+        self.acted = np.zeros(n, bool)  # an act was taken since the last step
+        # per slot: the first evaluation not ended yet (-1 before the robot's first act)
+        self.open_of = np.zeros(n, np.int64)
+        # it begins an evaluation from a new pose after the last step: its evaluation ended,
+        # or it was placed (the next sense says where, under protocol embodied)
+        self.began = np.zeros(n, bool)
+        # slot -> evaluations whose last act was never stepped: they end at the next step
+        self.ends_due: dict[int, list[int]] = {}
+        self.place_due: dict[int, np.ndarray] = {}  # slot -> (x, y, heading) after the step
+
+    # -- robots ------------------------------------------------------------------------------
+    def add(self, robot_ids: tuple[int, ...] | list[int]) -> np.ndarray:
+        """Put robots at their start poses; returns their slots."""
+        slots = np.array(
+            [self.world.add_robot(start_slot=int(r)) for r in robot_ids], dtype=np.int64
+        )
+        self._grow()
+        for i in slots:
+            self.tracker.clear(int(i))
+        self.robot_of[slots] = robot_ids
+        self.step_of[slots] = -1
+        self.eval_of[slots] = 0
+        self.done_of[slots] = False
+        self.acted[slots] = False
+        self.open_of[slots] = -1
+        self.began[slots] = False
+        self.commands[slots] = 0.0
+        self.trans[slots] = 0.0
+        self.rot[slots] = 0.0
+        readings = self.world.sense()
+        if self.world.mode == "shared":  # the others see the newcomers (and they, the others)
+            active = self.world.active
+            self.readings[active] = readings[active]
+        else:
+            self.readings[slots] = readings[slots]
+        self.stepped_xy[slots] = self.world.xy[slots]
+        return slots
+
+    def remove(self, slots: np.ndarray) -> None:
+        for i in slots:
+            self.world.remove_robot(int(i))
+            self.ends_due.pop(int(i), None)
+            self.place_due.pop(int(i), None)
+        self.robot_of[slots] = -1
+        self.acted[slots] = False
+        self.commands[slots] = 0.0
+
+    def place(self, slots: np.ndarray, poses: np.ndarray) -> None:
+        """Put robots at poses (k, 3) = x, y, heading in radians, at rest, with a fresh visit
+        record: a resumed robot continues exactly where its checkpoint says it stood."""
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        slots = np.asarray(slots, dtype=np.int64)
+        self.world.place(slots, poses[:, :2], poses[:, 2])
+        for i in slots:
+            self.tracker.clear(int(i))
+        self.readings[slots] = self.world.sense()[slots]
+        self.stepped_xy[slots] = poses[:, :2]
+        self.trans[slots] = 0.0
+        self.rot[slots] = 0.0
+
+    @property
+    def empty(self) -> bool:
+        return self.world.capacity == 0 or not self.world.active.any()
+
+    def _grow(self) -> None:
+        extra = self.world.capacity - len(self.trans)
+        if extra <= 0:
+            return
+
+        def more(a: np.ndarray, fill: object) -> np.ndarray:
+            return np.concatenate([a, np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)])
+
+        self.readings = more(self.readings, 1.0)
+        self.trans, self.rot = more(self.trans, 0.0), more(self.rot, 0.0)
+        self.stepped_xy, self.commands = more(self.stepped_xy, 0.0), more(self.commands, 0.0)
+        self.robot_of, self.step_of = more(self.robot_of, -1), more(self.step_of, -1)
+        self.eval_of, self.open_of = more(self.eval_of, 0), more(self.open_of, -1)
+        self.done_of, self.acted = more(self.done_of, False), more(self.acted, False)
+        self.began = more(self.began, False)
+        self.tracker.resize(self.world.capacity)
+
+    # -- one exchange ------------------------------------------------------------------------
+    def take_act(self, slots: np.ndarray, act: Act) -> None:
+        """Keep an agent's act (its robots' `slots`) for the next step.
+
+        An evaluation's last act may never be stepped: the lockstep clock drops the late act of
+        an agent that missed its tick (the agent comes back with the acts of its next
+        evaluation), and under the realtime clock an agent that fell behind answers its
+        backlog of senses in a burst, so acts replace each other before a step (a burst can
+        pass over a whole evaluation). Such an evaluation still ends, at the next step, or its
+        trace would never reach the observer.
+        """
+        new = act.evaluation
+        opened = self.open_of[slots]
+        passed = new > opened
+        if passed.any():  # rare (and at a robot's first act, when `opened` is -1)
+            for j in np.flatnonzero(passed & (opened >= 0)):
+                i = int(slots[j])
+                self.ends_due.setdefault(i, []).extend(range(int(opened[j]), int(new[j])))
+            self.open_of[slots] = new
+        self.commands[slots] = act.commands
+        self.step_of[slots] = act.step
+        self.eval_of[slots] = new
+        self.done_of[slots] = act.done
+        self.acted[slots] = True
+        if act.place is not None:
+            for j in np.flatnonzero(np.isfinite(act.place).all(axis=1)):
+                self.place_due[int(slots[j])] = act.place[j].copy()
+
+    def step(self) -> list[Ended]:
+        """One step of every robot (the module docstring gives the order); returns the
+        evaluations that ended. ``tick`` goes up by one."""
+        tick = self.tick
+        self.tick += 1
+        world = self.world
+        if self.empty:
+            self.acted[:] = False
+            return []
+        if self.began.any():
+            self.began[:] = False
+        res = world.step(self.commands)
+        full = world.active.all()  # else removed robots' rows are NaN
+        if full:
+            xy, trans, rot = res.xy, res.translation_units, res.rotation_deg
+        else:
+            xy = np.nan_to_num(res.xy)
+            trans = np.nan_to_num(res.translation_units)
+            rot = np.nan_to_num(res.rotation_deg)
+        self.tracker.record(xy, trans)
+        readings = res.readings
+        ended = []
+        due = self.ends_due
+        if due:
+            self.ends_due = {}
+            for i, evaluations in due.items():
+                for e in evaluations:
+                    trace = self.tracker.finish(i, res.xy[i], res.heading_rad[i])
+                    ended.append(Ended(int(self.robot_of[i]), e, tick, trace))
+        last = np.flatnonzero(self.acted & (self.step_of == self.steps - 1) & ~self.done_of)
+        for i in last:
+            trace = self.tracker.finish(int(i), res.xy[i], res.heading_rad[i])
+            ended.append(Ended(int(self.robot_of[i]), int(self.eval_of[i]), tick, trace))
+        self.acted[:] = False
+        moved = False
+        if ended:
+            self.open_of[last] = self.eval_of[last] + 1
+            ends = np.union1d(last, np.fromiter(due, np.int64, len(due))) if due else last
+            self.began[ends] = True
+            if self.protocol == "paper":
+                world.reset(ends)
+                moved = True
+        if self.place_due:
+            placing, self.place_due = self.place_due, {}
+            slots = np.fromiter(placing, np.int64, len(placing))
+            poses = np.array(list(placing.values()))
+            world.place(slots, poses[:, :2], poses[:, 2])
+            for i in slots:
+                self.tracker.clear(int(i))
+            self.began[slots] = True  # the agent's confirmation that it is there
+            trans, rot = trans.copy(), rot.copy()
+            trans[slots] = 0.0
+            rot[slots] = 0.0
+            xy = xy.copy()
+            xy[slots] = poses[:, :2]
+            moved = True
+        if moved:
+            readings = world.sense()
+        self.readings = readings if full else np.where(np.isnan(readings), 1.0, readings)
+        self.trans, self.rot = trans, rot
+        self.stepped_xy = xy
+        if not self.hold_commands:
+            self.commands[:] = 0.0
+        return ended
+
+    def sense(
+        self,
+        slots: np.ndarray,
+        robot_ids: tuple[int, ...],
+        *,
+        tick: int,
+        incarnation: int = 0,
+        position: bool = False,
+    ) -> Sense:
+        """What the robots in `slots` sense for the step of `tick`: the readings and motion of
+        the last step, the position where `position` (novelty's privilege), and under
+        protocol embodied the start pose of an evaluation that just began."""
+        xy = self.stepped_xy[slots] if position else None  # before any reset: an end point
+        start = None
+        if self.protocol == "embodied":
+            began = self.began[slots]
+            if began.any():
+                start = np.full((len(slots), 3), np.nan)
+                rows = slots[began]
+                start[began, :2] = self.world.xy[rows]
+                start[began, 2] = self.world.heading_rad[rows]
+        return Sense(
+            tick,
+            robot_ids,
+            self.readings[slots],
+            self.trans[slots],
+            self.rot[slots],
+            xy,
+            incarnation,
+            start,
+        )
