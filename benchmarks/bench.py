@@ -5,7 +5,9 @@ and 64 in shared mode, on one core. Robots are driven by commands that change ev
 (like a controller crossing a corridor), so they drive, turn and bang into walls.
 
 ``--pipeline``: the in-process runner's whole loop (world, agents, visit traces, result
-files), for N = 1, 64, 1024 runs of one fitness in one process, one evaluation of T steps.
+files), for N = 1, 64, 1024 runs of one fitness in one process, in steady state: a run of two
+evaluations of T steps less a run of one, after a warm-up (so the start-up of a process, its
+imports and its kernels, is not in it: ``--startup`` times that on its own).
 
 ``--agent``: the agent core alone (controller, clustering, fitness, evaluation ends every
 T = 2000 steps) for K = 1, 64, 1024 robots of one fitness. The sense stream is recorded
@@ -105,20 +107,29 @@ def agent_rows(quick: bool) -> Iterator[dict]:
             yield {"bench": "agent", "fitness": fitness, "n": k, "robot_steps_per_s": round(rate)}
 
 
-def bench_pipeline(fitness: str, n: int, *, steps: int) -> float:
-    """Robot-steps/s of `run_arena` for `n` runs of `fitness` (one evaluation of `steps`)."""
+def _run_arena_s(fitness: str, n: int, steps: int, evaluations: int) -> float:
     import tempfile
     from pathlib import Path
 
     from experiments.config import ExperimentConfig
     from experiments.runner import Job, run_arena
 
-    cfg = ExperimentConfig().replace("run", evaluations=1, steps=steps)
+    cfg = ExperimentConfig().replace("run", evaluations=evaluations, steps=steps)
     jobs = [Job("hard", fitness, k) for k in range(n)]
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         run_arena(jobs, cfg, Path(tmp))
-        return n * steps / (time.perf_counter() - start)
+        return time.perf_counter() - start
+
+
+def bench_pipeline(fitness: str, n: int, *, steps: int) -> float:
+    """Robot-steps/s of `run_arena` for `n` runs of `fitness` in steady state: a run of two
+    evaluations of `steps` less a run of one (best of two each), after a warm-up run, so the
+    figure is the ticks' (with one evaluation end) and not the set-up's."""
+    _run_arena_s(fitness, n, min(steps, 100), 1)  # warm-up: imports, kernels, caches
+    one = min(_run_arena_s(fitness, n, steps, 1) for _ in range(2))
+    two = min(_run_arena_s(fitness, n, steps, 2) for _ in range(2))
+    return n * steps / max(two - one, 1e-9)
 
 
 def pipeline_rows(quick: bool) -> Iterator[dict]:
@@ -130,6 +141,54 @@ def pipeline_rows(quick: bool) -> Iterator[dict]:
                 "fitness": fitness,
                 "n": n,
                 "robot_steps_per_s": round(bench_pipeline(fitness, n, steps=steps)),
+            }
+
+
+_STARTUP = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from robot_agent.agent import AgentBatch, robot_seed
+from world_server.loop import WorldLoop
+from world_server.world import World
+t1 = time.perf_counter()
+agent = AgentBatch([0], ["curiosity"], [robot_seed(0, 0)])
+loop = WorldLoop(World("hard"), steps=2000, protocol="paper", goal_radius_units=20.0)
+slots = loop.add((0,))
+t2 = time.perf_counter()
+act, _ = agent.act(loop.sense(slots, (0,), tick=0))
+loop.take_act(slots, act)
+loop.step()
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def startup_rows(quick: bool) -> Iterator[dict]:
+    """A fresh process's start-up, to its first tick: imports, then the kernels compiled (an
+    empty numba cache) or loaded (a warm one), then the first tick; process start included."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for state in ("empty cache", "warm cache"):
+            start = time.perf_counter()
+            out = subprocess.run(
+                [sys.executable, "-c", _STARTUP], env=env, capture_output=True, text=True,
+                check=True, timeout=600,
+            )  # fmt: skip
+            total = time.perf_counter() - start
+            imports, kernels, first = (float(x) for x in out.stdout.split())
+            yield {
+                "bench": "startup",
+                "cache": state,
+                "imports_s": round(imports, 2),
+                "kernels_and_setup_s": round(kernels, 2),
+                "first_tick_ms": round(first * 1e3, 2),
+                "process_s": round(total, 2),
             }
 
 
@@ -198,6 +257,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--recording", action="store_true", help="Rerun file size for 32 robots")
     p.add_argument(
+        "--startup",
+        action="store_true",
+        help="a fresh process to its first tick, with an empty and a warm kernel cache",
+    )
+    p.add_argument(
         "--soak",
         action="store_true",
         help="128 agent processes in lockstep for 10 minutes (not in the default set)",
@@ -217,6 +281,7 @@ def run(args: argparse.Namespace) -> int:
         "swarm": swarm_rows,
         "soak": soak_rows,
         "recording": recording_rows,
+        "startup": startup_rows,
     }
     default = [name for name in benches if name != "soak"]
     selected = [name for name in benches if getattr(args, name)] or default

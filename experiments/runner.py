@@ -95,6 +95,7 @@ def run_arena(
                 files[row].append(
                     evaluation_row(report, trace, cells_visited=cells, tick=done * steps),
                     trace.fine_cells,
+                    trace.fine_steps,
                 )
                 pose = [*trace.end_xy, trace.end_heading_rad] if embodied else None
                 state = codec.packb({"agent": agent.get_state(row), "pose": pose})

@@ -201,7 +201,7 @@ class ObserverNode:
         cells_metric = coarsen(tr.fine_cells, self.fine, self.grid)
         # the world's clock after the evaluation's last step: its age in an uninterrupted run
         row = evaluation_row(rep, tr, cells_visited=len(cells_metric), tick=tr.tick + 1)
-        self._table(rid).append(row, tr.fine_cells)
+        self._table(rid).append(row, tr.fine_cells, tr.fine_steps)
         self.written.add((rid, evaluation))
         self._advance_prefix(rid)
         self.recorder.log_evaluation(

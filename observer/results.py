@@ -9,6 +9,7 @@ robot k of a swarm is run k of an in-process experiment), holds:
   an uninterrupted lockstep run: the world ticks once per step from the start);
 - ``visits.bin`` / ``visits.idx``: the fine-grid cells (`world_server.trace`) each evaluation
   entered, as little-endian uint16 ids, and how many per evaluation (uint32);
+  ``visits.steps``: beside each of those cells, the steps spent in it (uint16);
 - ``state-<n>.bin``: the robot's checkpoint after its n-th evaluation
   (`swarm_protocol.files.Checkpoints`), written by the in-process runner, or in a swarm by
   the robot's agent (in a directory of the same layout on the agent's host).
@@ -113,9 +114,11 @@ class RunTable:
         self.csv = self.directory / "evaluations.csv"
         self.visits = self.directory / "visits.bin"
         self.index = self.directory / "visits.idx"
+        self.steps = self.directory / "visits.steps"
         self.rows = 0
         self._csv_fh = None
         self._visits_fh = None
+        self._steps_fh = None
         self._index_fh = None
 
     def open(self, rows: int | None = None) -> int:
@@ -129,18 +132,23 @@ class RunTable:
         counts = counts[:keep]
         with open(self.index, "wb") as fh:
             fh.write(counts.astype("<u4").tobytes())
-        with open(self.visits, "ab") as fh:
-            fh.truncate(int(counts.sum()) * 2)
+        for path in (self.visits, self.steps):
+            with open(path, "ab") as fh:
+                fh.truncate(int(counts.sum()) * 2)
         self._csv_fh = open(self.csv, "a", newline="")  # noqa: SIM115 - closed in close()
         self._visits_fh = open(self.visits, "ab")  # noqa: SIM115
+        self._steps_fh = open(self.steps, "ab")  # noqa: SIM115
         self._index_fh = open(self.index, "ab")  # noqa: SIM115
         self.rows = min(keep, self._complete_rows())
         return self.rows
 
-    def append(self, row: dict, fine_cells: np.ndarray) -> None:
-        """One evaluation: its visited cells, their count and its CSV row, each flushed."""
+    def append(self, row: dict, fine_cells: np.ndarray, fine_steps: np.ndarray) -> None:
+        """One evaluation: its visited cells and the steps in each, their count and its CSV
+        row, each flushed."""
         self._visits_fh.write(np.asarray(fine_cells, dtype="<u2").tobytes())
         self._visits_fh.flush()
+        self._steps_fh.write(np.asarray(fine_steps, dtype="<u2").tobytes())
+        self._steps_fh.flush()
         self._index_fh.write(np.array([len(fine_cells)], dtype="<u4").tobytes())
         self._index_fh.flush()
         self._csv_fh.write(format_row(row))
@@ -148,10 +156,10 @@ class RunTable:
         self.rows += 1
 
     def close(self) -> None:
-        for fh in (self._csv_fh, self._visits_fh, self._index_fh):
+        for fh in (self._csv_fh, self._visits_fh, self._steps_fh, self._index_fh):
             if fh is not None:
                 fh.close()
-        self._csv_fh = self._visits_fh = self._index_fh = None
+        self._csv_fh = self._visits_fh = self._steps_fh = self._index_fh = None
 
     def _complete_rows(self) -> int:
         if not self.csv.exists():
@@ -163,7 +171,9 @@ class RunTable:
         return max(0, sum(1 for ln in lines if ln) - 1)  # less the header
 
     def _cells_on_disk(self) -> int:
-        return self.visits.stat().st_size // 2 if self.visits.exists() else 0
+        """Cells whose id and step count are both whole on disk."""
+        sizes = [p.stat().st_size // 2 if p.exists() else 0 for p in (self.visits, self.steps)]
+        return min(sizes)
 
     def _read_index(self) -> np.ndarray:
         if not self.index.exists():
@@ -185,11 +195,13 @@ class RunTable:
                 out[c] = np.array([float(v) if v != "" else np.nan for v in vals])
         return out
 
-    def read_visits(self) -> list[np.ndarray]:
-        """Every whole evaluation's cells (a write cut short by a full disk can leave part of
-        one: the cells are written before their count, so every count's cells are there)."""
+    def read_visits(self, *, steps: bool = False) -> list[np.ndarray]:
+        """Every whole evaluation's cells, or with `steps` the steps spent in each (a write
+        cut short by a full disk can leave part of one: the cells are written before their
+        count, so every count's cells are there)."""
         counts = self._read_index()
-        raw = self.visits.read_bytes() if self.visits.exists() else b""
+        path = self.steps if steps else self.visits
+        raw = path.read_bytes() if path.exists() else b""
         ids = np.frombuffer(raw[: len(raw) // 2 * 2], dtype="<u2")
         whole = int(np.searchsorted(np.cumsum(counts), len(ids), side="right"))
         counts = counts[:whole]
@@ -211,8 +223,8 @@ class RunFiles:
         self.table.open(done)
         return done, state
 
-    def append(self, row: dict, fine_cells: np.ndarray) -> None:
-        self.table.append(row, fine_cells)
+    def append(self, row: dict, fine_cells: np.ndarray, fine_steps: np.ndarray) -> None:
+        self.table.append(row, fine_cells, fine_steps)
 
     def checkpoint(self, evaluations: int, state: bytes) -> None:
         self.checkpoints.write(evaluations, state)

@@ -32,6 +32,7 @@ from robot_agent.fitness.discovery import DiscoveryConfig
 from robot_agent.fitness.displacement import DisplacementConfig
 from robot_agent.fitness.novelty import NoveltyConfig
 from swarm_protocol import codec
+from swarm_protocol.compiled import kernel
 from swarm_protocol.messages import Act, EvalReport, Sense
 from swarm_protocol.robot import RobotConfig
 
@@ -126,12 +127,19 @@ class AgentBatch:
         self.evaluation = np.zeros(self.k, dtype=np.int64)
         self.step = 0
         self.done = np.zeros(self.k, dtype=bool)
-        self._pending: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._scale = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
+        # what the robots sensed and did at the last tick, completed by the next sense and
+        # handed to the fitnesses then: readings (K, 8), motor outputs (K, 2), sms (K, d)
+        self._readings = np.zeros((self.k, N_INPUTS))
+        self._motors = np.zeros((self.k, 2))
         self._sms = np.zeros((self.k, SMS_DIM))
+        self._commands = np.zeros((self.k, 2))
+        self._pending = False
+        self._tick_kernel = _tick()
+        self._hidden = self.config.controller.hidden
+        self._step_of = np.zeros(self.k, dtype=np.int64)
         for row in range(self.k):
             self._start(row)  # after the clusterer exists: discovery loads its table
-        self._layers = self.controller.unpack(self.genomes)
 
     def _build_groups(self, aux: list[np.random.Generator]) -> list[_Group]:
         groups = []
@@ -183,35 +191,36 @@ class AgentBatch:
                 f"sense for robots {sense.robot_ids}, this batch hosts {self.robot_ids}"
             )
         reports: list[EvalReport] = []
-        if self._pending is not None:
-            readings, motors, sms = self._pending
-            tick = TickView(readings, motors, sms, sense.translation_units, sense.rotation_deg)
+        if self._pending:
             if self.clusters is not None:
-                self.clusters.observe(sms[self._cluster_rows])
-            for g in self._observers:
-                g.fitness.observe(tick.rows(g.index))
+                self.clusters.observe(self._sms[self._cluster_rows])
+            if self._observers:
+                tick = TickView(
+                    self._readings, self._motors, self._sms, sense.translation_units,
+                    sense.rotation_deg,
+                )  # fmt: skip
+                for g in self._observers:
+                    g.fitness.observe(tick.rows(g.index))
             self.step += 1
             if self.step == self.config.steps:
                 reports = self._end_evaluations(sense)
                 self.step = 0
-        readings = np.ascontiguousarray(sense.readings, dtype=np.float64)
-        if self._layers is None:
-            self._layers = self.controller.unpack(self.genomes)
-        motors = self.controller.act(self._layers, readings)
-        sms = self._sms.copy()
-        sms[:, :N_INPUTS] = readings
-        np.multiply(motors, 0.5, out=sms[:, N_INPUTS:])
-        sms[:, N_INPUTS:] += 0.5
-        commands = motors * self._scale
-        if self.done.any():
-            commands[self.done] = 0.0
-        self._pending = (readings, motors, sms)
+        readings = sense.readings
+        if readings.dtype != np.float64 or not readings.flags.c_contiguous:
+            readings = np.ascontiguousarray(readings, dtype=np.float64)
+        self._tick_kernel(
+            self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
+            self._motors, self._sms, self._commands,
+        )  # fmt: skip
+        self._pending = True
+        step = self._step_of
+        step[:] = self.step
         act = Act(
             sense.tick,
             self.robot_ids,
-            commands,
+            self._commands.copy(),
             self.evaluation.copy(),
-            np.full(self.k, self.step, dtype=np.int64),
+            step.copy(),
             self.done.copy(),
         )
         return act, reports
@@ -220,7 +229,6 @@ class AgentBatch:
     def _start(self, row: int) -> None:
         """Ask the ES for robot `row`'s next genome and begin its evaluation."""
         self.genomes[row] = self.es[row].ask()
-        self._layers = None
         g = self.groups[self._group_of[row]]
         g.fitness.begin(int(self._row_in_group[row]))
 
@@ -310,8 +318,43 @@ class AgentBatch:
         self.evaluation[row] = state["evaluation"]
         self.done[row] = state["done"]
         self.genomes[row] = np.frombuffer(state["genome"], dtype=np.float64)
-        self._layers = None
         if not self.done[row]:
             g.fitness.begin(r)
         self.step = 0
-        self._pending = None
+        self._pending = False
+
+
+@kernel("void(f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
+        " f8[:, ::1])")  # fmt: skip
+def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, commands):
+    """One tick of every robot's brain: the MLP maps its readings to motor outputs (as
+    `robot_agent.controller`), the sms vector is the readings followed by the outputs mapped
+    to [0, 1], the commands the outputs times the robot's limits (zero once it is done)."""
+    n_in = readings.shape[1]
+    b1, w2 = n_in * hidden, n_in * hidden + hidden
+    b2 = w2 + hidden * 2
+    for r in range(genomes.shape[0]):
+        for j in range(n_in):
+            readings_out[r, j] = readings[r, j]
+            sms[r, j] = readings[r, j]
+        acc0 = 0.0
+        acc1 = 0.0
+        for i in range(hidden):
+            pre = 0.0
+            for j in range(n_in):
+                pre += genomes[r, i * n_in + j] * readings[r, j]
+            h = np.tanh(pre + genomes[r, b1 + i])
+            acc0 += genomes[r, w2 + i] * h
+            acc1 += genomes[r, w2 + hidden + i] * h
+        m0 = np.tanh(acc0 + genomes[r, b2])
+        m1 = np.tanh(acc1 + genomes[r, b2 + 1])
+        motors[r, 0] = m0
+        motors[r, 1] = m1
+        sms[r, n_in] = m0 * 0.5 + 0.5
+        sms[r, n_in + 1] = m1 * 0.5 + 0.5
+        if done[r]:
+            commands[r, 0] = 0.0
+            commands[r, 1] = 0.0
+        else:
+            commands[r, 0] = m0 * scale[0]
+            commands[r, 1] = m1 * scale[1]

@@ -207,6 +207,7 @@ class EpsilonMeans:
         self._scale = np.zeros(n_robots)  # the largest |coordinate| a robot has seen
         self._acc = np.empty(cap, dtype=np.float32)
         self._kernel = _compiled_search()
+        self._shape = (n_robots, dim)
         # compiled (or loaded from numba's cache) now, not mid-run: a call on zero robots
         args = self._args(np.zeros((n_robots, dim)))
         self._kernel(*(a[:0] if isinstance(a, np.ndarray) else a for a in args))
@@ -246,12 +247,16 @@ class EpsilonMeans:
 
     def observe(self, x: np.ndarray) -> None:
         """Assign one sensori-motor vector per robot, x (K, d)."""
-        x = np.ascontiguousarray(x, dtype=float)
+        if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.c_contiguous:
+            x = np.ascontiguousarray(x, dtype=float)
         if not x.flags.writeable:  # a read-only array is another signature: another compile
             x = x.copy()
-        if x.shape != (self.n_robots, self.dim):
+        if x.shape != self._shape:
             raise ValueError(f"expected ({self.n_robots}, {self.dim}) vectors, got {x.shape}")
-        largest = self._kernel(*self._args(x))
+        largest = self._kernel(
+            x, self.centroids, self._filter, self.counts, self.n, self.overflow, self._scale,
+            self.epsilon, self.max_clusters, self._acc,
+        )  # fmt: skip
         if largest >= self.centroids.shape[1]:
             self._ensure(largest + 1)
 

@@ -13,18 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_protocol.compiled import kernel
+
 N_INPUTS = 8
 N_OUTPUTS = 2
-
-
-def dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of two (n, d) arrays.
-
-    ``einsum("ij,ij->i")`` sums each row in an order that depends only on d (checked, for the
-    machine at hand, by tests/test_numpy_determinism.py), so a robot's numbers do not depend
-    on how many robots share the batch. The controllers rest on it.
-    """
-    return np.einsum("ij,ij->i", a, b)
 
 
 @dataclass(frozen=True)
@@ -42,40 +34,51 @@ class ControllerConfig:
 
 
 class MLPController:
-    """Evaluates K genomes (K, n_weights) on K input vectors (K, 8) in one pass."""
+    """Evaluates K genomes (K, n_weights) on K input vectors (K, 8): one compiled loop over
+    robots (`forward`), reading each robot's weights in place from its genome."""
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
         self.config = config or ControllerConfig()
-        h = self.config.hidden
-        self._cuts = np.cumsum([N_INPUTS * h, h, h * N_OUTPUTS, N_OUTPUTS])
+        self._forward = _forward()  # compiled (or loaded) now, before the first tick
 
     @property
     def n_weights(self) -> int:
         return self.config.n_weights
 
-    def unpack(self, genomes: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The layers of K genomes: W1 (K*h, 8), b1 (K, h), W2 (K*2, h), b2 (K, 2) (copies)."""
-        g = np.asarray(genomes, dtype=np.float64)
+    def act(
+        self, genomes: np.ndarray, inputs: np.ndarray, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Outputs (K, 2) in [-1, 1] for `inputs` (K, 8), into `out` if given.
+
+        Each unit's weighted sum runs over its inputs in index order, then adds the bias
+        (``tanh(w_0 x_0 + w_1 x_1 + ... + w_7 x_7 + b)``), robot by robot: a robot's outputs do
+        not depend on how many robots share the batch, nor on the machine.
+        """
+        g = np.ascontiguousarray(genomes, dtype=np.float64)
         if g.ndim != 2 or g.shape[1] != self.n_weights:
             raise ValueError(f"genomes must have shape (K, {self.n_weights}), got {g.shape}")
-        h, k = self.config.hidden, g.shape[0]
-        w1, b1, w2, b2, _ = np.split(g, self._cuts, axis=1)
-        return (
-            np.ascontiguousarray(w1).reshape(k * h, N_INPUTS),
-            b1.copy(),
-            np.ascontiguousarray(w2).reshape(k * N_OUTPUTS, h),
-            b2.copy(),
-        )
+        if out is None:
+            out = np.empty((len(g), N_OUTPUTS))
+        self._forward(g, np.ascontiguousarray(inputs, dtype=np.float64), self.config.hidden, out)
+        return out
 
-    def act(self, layers: tuple[np.ndarray, ...], inputs: np.ndarray) -> np.ndarray:
-        """Outputs (K, 2) in [-1, 1] for `inputs` (K, 8), with `layers` from `unpack`.
 
-        Each unit's weighted sum is a row dot product (`dot_rows`), whose result does not
-        depend on how many robots share the batch.
-        """
-        w1, b1, w2, b2 = layers
-        k, h = b1.shape
-        pre = dot_rows(w1, np.asarray(inputs).repeat(h, axis=0)).reshape(k, h)
-        hidden = np.tanh(pre + b1)
-        out = dot_rows(w2, hidden.repeat(N_OUTPUTS, axis=0)).reshape(k, N_OUTPUTS)
-        return np.tanh(out + b2)
+@kernel("void(f8[:, ::1], f8[:, ::1], i8, f8[:, ::1])")
+def _forward(genomes, inputs, hidden, out):
+    """The MLP of every robot: hidden_i = tanh(sum_j W1[i, j] x_j + b1[i]), out_o = tanh(sum_i
+    W2[o, i] hidden_i + b2[o]), with the genome layout of the module docstring."""
+    n_in = inputs.shape[1]
+    b1, w2 = n_in * hidden, n_in * hidden + hidden
+    b2 = w2 + hidden * 2
+    for r in range(genomes.shape[0]):
+        acc0 = 0.0
+        acc1 = 0.0
+        for i in range(hidden):
+            pre = 0.0
+            for j in range(n_in):
+                pre += genomes[r, i * n_in + j] * inputs[r, j]
+            h = np.tanh(pre + genomes[r, b1 + i])
+            acc0 += genomes[r, w2 + i] * h
+            acc1 += genomes[r, w2 + hidden + i] * h
+        out[r, 0] = np.tanh(acc0 + genomes[r, b2])
+        out[r, 1] = np.tanh(acc1 + genomes[r, b2 + 1])

@@ -111,6 +111,7 @@ def encode(msg: object) -> bytes:
             "evaluation": msg.evaluation,
             "tick": msg.tick,
             "cells": _arr(msg.fine_cells, "<u2"),
+            "steps": _arr(msg.fine_steps, "<u2"),
             "end": [msg.end_xy[0], msg.end_xy[1], msg.end_heading_rad],
             "goal_distance": msg.goal_distance_units,
             "goal": msg.goal_reached,
@@ -320,6 +321,7 @@ def _trace(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.TraceM
     if not isinstance(raw, bytes) or len(raw) % 2:
         raise MessageError("wrong-shape", "cells must be uint16 bytes")
     cells = _array(d, "cells", "<u2", (len(raw) // 2,))
+    steps = _array(d, "steps", "<u2", cells.shape)
     end = d["end"]
     if not isinstance(end, list) or len(end) != 3:
         raise MessageError("wrong-shape", "end must be [x, y, heading]")
@@ -331,6 +333,7 @@ def _trace(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.TraceM
         _int(d, "evaluation"),
         _int(d, "tick"),
         cells,
+        steps,
         (x, y),
         h,
         _float(d, "goal_distance"),

@@ -31,14 +31,16 @@ Per tick, for the K robots one agent process hosts (in ``robot_ids`` order):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from swarm_protocol import PROTOCOL_VERSION
 
 
-@dataclass(frozen=True)
-class Sense:
+class Sense(NamedTuple):
+    """world -> agent, every tick (a named tuple: built every tick, so it must be cheap)."""
+
     tick: int
     robot_ids: tuple[int, ...]
     readings: np.ndarray
@@ -50,8 +52,9 @@ class Sense:
     version: int = PROTOCOL_VERSION
 
 
-@dataclass(frozen=True)
-class Act:
+class Act(NamedTuple):
+    """agent -> world, every tick."""
+
     tick: int
     robot_ids: tuple[int, ...]
     commands: np.ndarray
@@ -87,6 +90,7 @@ class TraceMessage:
     evaluation: int
     tick: int
     fine_cells: np.ndarray  # uint16 ids of the fine visit grid (world_server.trace)
+    fine_steps: np.ndarray  # uint16: the steps spent in each of those cells
     end_xy: tuple[float, float]
     end_heading_rad: float
     goal_distance_units: float

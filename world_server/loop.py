@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_protocol.compiled import kernel
 from swarm_protocol.messages import Act, Sense
 from world_server.trace import Trace, VisitTracker
 from world_server.world import World
@@ -80,12 +81,16 @@ class WorldLoop:
         self.step_of = np.zeros(n, np.int64)  # per slot: the step of its agent's last act
         self.eval_of = np.zeros(n, np.int64)
         self.done_of = np.zeros(n, bool)
-        self.acted = np.zeros(n, bool)  # an act was taken since the last step
+        self._last_steps = 0  # acts taken since the last step that were an evaluation's last
         # per slot: the first evaluation not ended yet (-1 before the robot's first act)
         self.open_of = np.zeros(n, np.int64)
         # it begins an evaluation from a new pose after the last step: its evaluation ended,
         # or it was placed (the next sense says where, under protocol embodied)
         self.began = np.zeros(n, bool)
+        self._began = False  # any of them
+        self._full = True  # every slot holds a robot
+        self._robots = 0
+        self._take = _take()  # compiled (or loaded) now, before the first tick
         # slot -> evaluations whose last act was never stepped: they end at the next step
         self.ends_due: dict[int, list[int]] = {}
         self.place_due: dict[int, np.ndarray] = {}  # slot -> (x, y, heading) after the step
@@ -103,7 +108,6 @@ class WorldLoop:
         self.step_of[slots] = -1
         self.eval_of[slots] = 0
         self.done_of[slots] = False
-        self.acted[slots] = False
         self.open_of[slots] = -1
         self.began[slots] = False
         self.commands[slots] = 0.0
@@ -116,6 +120,8 @@ class WorldLoop:
         else:
             self.readings[slots] = readings[slots]
         self.stepped_xy[slots] = self.world.xy[slots]
+        self._full = bool(self.world.active.all())
+        self._robots += len(slots)
         return slots
 
     def remove(self, slots: np.ndarray) -> None:
@@ -124,8 +130,10 @@ class WorldLoop:
             self.ends_due.pop(int(i), None)
             self.place_due.pop(int(i), None)
         self.robot_of[slots] = -1
-        self.acted[slots] = False
+        self.step_of[slots] = -1
         self.commands[slots] = 0.0
+        self._full = bool(self.world.active.all())
+        self._robots -= len(slots)
 
     def place(self, slots: np.ndarray, poses: np.ndarray) -> None:
         """Put robots at poses (k, 3) = x, y, heading in radians, at rest, with a fresh visit
@@ -142,7 +150,7 @@ class WorldLoop:
 
     @property
     def empty(self) -> bool:
-        return self.world.capacity == 0 or not self.world.active.any()
+        return self._robots == 0
 
     def _grow(self) -> None:
         extra = self.world.capacity - len(self.trans)
@@ -157,7 +165,7 @@ class WorldLoop:
         self.stepped_xy, self.commands = more(self.stepped_xy, 0.0), more(self.commands, 0.0)
         self.robot_of, self.step_of = more(self.robot_of, -1), more(self.step_of, -1)
         self.eval_of, self.open_of = more(self.eval_of, 0), more(self.open_of, -1)
-        self.done_of, self.acted = more(self.done_of, False), more(self.acted, False)
+        self.done_of = more(self.done_of, False)
         self.began = more(self.began, False)
         self.tracker.resize(self.world.capacity)
 
@@ -172,19 +180,22 @@ class WorldLoop:
         pass over a whole evaluation). Such an evaluation still ends, at the next step, or its
         trace would never reach the observer.
         """
-        new = act.evaluation
-        opened = self.open_of[slots]
-        passed = new > opened
-        if passed.any():  # rare (and at a robot's first act, when `opened` is -1)
-            for j in np.flatnonzero(passed & (opened >= 0)):
+        # an act's arrays are C-contiguous (the agent's, or the codec's): the kernel checks
+        last = self._take(
+            slots, act.commands, act.evaluation, act.step, act.done, self.steps - 1,
+            self.commands, self.step_of, self.eval_of, self.open_of, self.done_of,
+        )  # fmt: skip
+        if last < 0:  # rare: the act passes over evaluations never ended
+            new, opened = act.evaluation, self.open_of[slots]
+            for j in np.flatnonzero((new > opened) & (opened >= 0)):
                 i = int(slots[j])
                 self.ends_due.setdefault(i, []).extend(range(int(opened[j]), int(new[j])))
             self.open_of[slots] = new
-        self.commands[slots] = act.commands
-        self.step_of[slots] = act.step
-        self.eval_of[slots] = new
-        self.done_of[slots] = act.done
-        self.acted[slots] = True
+            last = self._take(
+                slots, act.commands, act.evaluation, act.step, act.done, self.steps - 1,
+                self.commands, self.step_of, self.eval_of, self.open_of, self.done_of,
+            )  # fmt: skip
+        self._last_steps += last
         if act.place is not None:
             for j in np.flatnonzero(np.isfinite(act.place).all(axis=1)):
                 self.place_due[int(slots[j])] = act.place[j].copy()
@@ -195,13 +206,14 @@ class WorldLoop:
         tick = self.tick
         self.tick += 1
         world = self.world
-        if self.empty:
-            self.acted[:] = False
+        if not self._robots:
+            self._last_steps = 0
             return []
-        if self.began.any():
+        if self._began:
             self.began[:] = False
+            self._began = False
         res = world.step(self.commands)
-        full = world.active.all()  # else removed robots' rows are NaN
+        full = self._full  # else removed robots' rows are NaN
         if full:
             xy, trans, rot = res.xy, res.translation_units, res.rotation_deg
         else:
@@ -218,16 +230,20 @@ class WorldLoop:
                 for e in evaluations:
                     trace = self.tracker.finish(i, res.xy[i], res.heading_rad[i])
                     ended.append(Ended(int(self.robot_of[i]), e, tick, trace))
-        last = np.flatnonzero(self.acted & (self.step_of == self.steps - 1) & ~self.done_of)
-        for i in last:
-            trace = self.tracker.finish(int(i), res.xy[i], res.heading_rad[i])
-            ended.append(Ended(int(self.robot_of[i]), int(self.eval_of[i]), tick, trace))
-        self.acted[:] = False
+        last = _NONE
+        if self._last_steps:  # some act since the last step was its evaluation's last
+            self._last_steps = 0
+            last = np.flatnonzero((self.step_of == self.steps - 1) & ~self.done_of)
+            for i in last:
+                trace = self.tracker.finish(int(i), res.xy[i], res.heading_rad[i])
+                ended.append(Ended(int(self.robot_of[i]), int(self.eval_of[i]), tick, trace))
+            self.step_of[last] = -1  # ended: a command held for the next step ends nothing
         moved = False
         if ended:
             self.open_of[last] = self.eval_of[last] + 1
             ends = np.union1d(last, np.fromiter(due, np.int64, len(due))) if due else last
             self.began[ends] = True
+            self._began = True
             if self.protocol == "paper":
                 world.reset(ends)
                 moved = True
@@ -239,6 +255,7 @@ class WorldLoop:
             for i in slots:
                 self.tracker.clear(int(i))
             self.began[slots] = True  # the agent's confirmation that it is there
+            self._began = True
             trans, rot = trans.copy(), rot.copy()
             trans[slots] = 0.0
             rot[slots] = 0.0
@@ -266,9 +283,13 @@ class WorldLoop:
         """What the robots in `slots` sense for the step of `tick`: the readings and motion of
         the last step, the position where `position` (novelty's privilege), and under
         protocol embodied the start pose of an evaluation that just began."""
-        xy = self.stepped_xy[slots] if position else None  # before any reset: an end point
+        if len(slots) == len(self.readings):  # every slot, in order (the runner's batch)
+            readings, trans, rot, xy = self.readings, self.trans, self.rot, self.stepped_xy
+        else:
+            readings, trans, rot = self.readings[slots], self.trans[slots], self.rot[slots]
+            xy = self.stepped_xy[slots]
         start = None
-        if self.protocol == "embodied":
+        if self._began and self.protocol == "embodied":
             began = self.began[slots]
             if began.any():
                 start = np.full((len(slots), 3), np.nan)
@@ -276,12 +297,33 @@ class WorldLoop:
                 start[began, :2] = self.world.xy[rows]
                 start[began, 2] = self.world.heading_rad[rows]
         return Sense(
-            tick,
-            robot_ids,
-            self.readings[slots],
-            self.trans[slots],
-            self.rot[slots],
-            xy,
-            incarnation,
-            start,
+            tick, robot_ids, readings, trans, rot, xy if position else None, incarnation, start
         )
+
+
+_NONE = np.zeros(0, np.int64)
+
+
+@kernel("i8(i8[::1], f8[:, ::1], i8[::1], i8[::1], b1[::1], i8, f8[:, ::1], i8[::1], i8[::1],"
+        " i8[::1], b1[::1])")  # fmt: skip
+def _take(slots, commands_in, evaluation, step, done, last_step, commands, step_of, eval_of,
+          open_of, done_of):  # fmt: skip
+    """Keep an act for the robots of `slots`; returns how many of them act their evaluation's
+    last step, or -1 (changing nothing) if it passes over an evaluation not ended yet."""
+    for j in range(slots.shape[0]):
+        opened = open_of[slots[j]]
+        if evaluation[j] > opened >= 0:
+            return -1
+    last = 0
+    for j in range(slots.shape[0]):
+        i = slots[j]
+        if open_of[i] < 0:  # its first act
+            open_of[i] = evaluation[j]
+        commands[i, 0] = commands_in[j, 0]
+        commands[i, 1] = commands_in[j, 1]
+        step_of[i] = step[j]
+        eval_of[i] = evaluation[j]
+        done_of[i] = done[j]
+        if step[j] == last_step and not done[j]:
+            last += 1
+    return last

@@ -227,8 +227,8 @@ class WorldNode:
     def _publish_trace(self, e: Ended) -> None:
         t = e.trace
         msg = TraceMessage(
-            e.robot_id, e.evaluation, e.tick, t.fine_cells, t.end_xy, t.end_heading_rad,
-            t.goal_distance_units, t.goal_reached, t.path_units,
+            e.robot_id, e.evaluation, e.tick, t.fine_cells, t.fine_steps, t.end_xy,
+            t.end_heading_rad, t.goal_distance_units, t.goal_reached, t.path_units,
         )  # fmt: skip
         payload = codec.encode(msg)
         self._trace_pub(e.robot_id).put(payload)

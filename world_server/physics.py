@@ -112,9 +112,10 @@ class Physics:
         self._order = np.zeros(0, dtype=np.int64)  # native body order -> robot index
         self._vel_buf = pb.Buffer()
         self._vel = np.zeros(0)
-        self._active = np.zeros(0, dtype=bool)
+        self._active = self._active_mask = np.zeros(0, dtype=bool)
         self._stale = False  # robots came or went: native order and buffers to rebuild
         self._touched = True  # bodies or shapes added or removed since the last step
+        self._native_step, self._native_space = pb.lib.cpSpaceStep, self.space._space
         if mode == "shared":
             self._add_copy()
 
@@ -188,18 +189,66 @@ class Physics:
         n = len(self._order)
         vel = self._vel.reshape(-1, 2)
         vel[:n] = velocity if self._identity else velocity[self._order]
-        self._set_velocities()
+        self.advance()
+        return self.positions()
+
+    # -- the per-tick path: buffers a compiled loop fills and reads (`World.step`) ---------------
+    def sync(self) -> None:
+        """Bring the buffers below up to date with robots added or removed since."""
+        if self._stale:
+            self._reorder()
+            self._stale = False
+
+    @property
+    def active_mask(self) -> np.ndarray:
+        """`active` as the writable array compiled loops take (they only read it); after
+        `sync`."""
+        return self._active_mask
+
+    @property
+    def order_array(self) -> np.ndarray:
+        """`order` without the sync (after `sync`)."""
+        return self._order
+
+    @property
+    def velocity_array(self) -> np.ndarray:
+        """`velocity_buffer` without the sync (after `sync`)."""
+        return self._vel
+
+    @property
+    def order(self) -> np.ndarray:
+        """The robot index of each of pymunk's bodies, in pymunk's own order."""
+        self._sync()
+        return self._order
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Each robot's arena copy offset (capacity, 2): local = pymunk's - offset."""
+        return self._offsets
+
+    @property
+    def velocity_buffer(self) -> np.ndarray:
+        """Velocities (x, y) of pymunk's bodies in its own order, flat: what `advance` sets."""
+        self._sync()
+        return self._vel
+
+    def advance(self) -> np.ndarray:
+        """Set the velocities of `velocity_buffer`, step, and return pymunk's positions in its
+        own body order, flat (a view of pymunk's buffer, valid until the next call)."""
+        if self._stale:
+            self.sync()
+        self._set_call()
         steps = 1 + self._settle_steps
         if self._touched:  # pymunk's bookkeeping: new bodies' checks, removed shapes released
             self.space.step(1.0)
             self._touched = False
             steps -= 1
-        native_step, space = pb.lib.cpSpaceStep, self.space._space
+        native_step, space = self._native_step, self._native_space
         for _ in range(steps):
             # what Space.step does besides this call is empty here: nothing was added or
             # removed since its last call, and no collision handler or callback is installed
             native_step(space, 1.0)
-        return self.positions()
+        return self._get_call()
 
     # -- internals ----------------------------------------------------------------------
     def _spawn(self, idx: int, xy: np.ndarray | tuple[float, float]) -> None:
@@ -278,9 +327,7 @@ class Physics:
     def _sync(self) -> None:
         """Rebuild the native order once after any number of adds, removals or placements
         (rebuilding after each would make adding N robots cost N^2)."""
-        if self._stale:
-            self._reorder()
-            self._stale = False
+        self.sync()
 
     def _reorder(self) -> None:
         """Map pymunk's native body order (dynamic bodies first) to robot indices."""
@@ -289,7 +336,8 @@ class Physics:
         pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, buf)
         ids = np.frombuffer(buf.int_buf(), dtype=np.uintp)
         self._order = np.array([by_id[i] for i in ids if i in by_id], dtype=np.int64)
-        self._active = np.array([b is not None for b in self._bodies], dtype=bool)
+        self._active_mask = np.array([b is not None for b in self._bodies], dtype=bool)
+        self._active = self._active_mask.view()
         self._active.flags.writeable = False
         self._identity = bool(np.array_equal(self._order, np.arange(len(self._bodies))))
         if not all(i in by_id for i in ids[: len(self._order)]):
@@ -300,9 +348,6 @@ class Physics:
         self._get_buf = pb.Buffer()  # pymunk owns (and may grow) the memory it writes into
         self._set_call = _BatchCall(self.space, pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
         self._get_call = _BatchCall(self.space, pb.BodyFields.POSITION, self._get_buf, set_=False)
-
-    def _set_velocities(self) -> None:
-        self._set_call()
 
     def _get_positions(self) -> np.ndarray:
         return self._get_call().reshape(-1, 2)
@@ -343,6 +388,7 @@ class _BatchCall:
         self._num = self._array.num
         self._view = np.zeros(0)
         self._where = None
+        self._count = -1
 
     def __call__(self) -> np.ndarray:
         if self._set:
@@ -350,11 +396,11 @@ class _BatchCall:
             self._each(self._space, self._func, self._data)
             self._array.num = self._num
             return self._view
-        self._array.num = 0
+        array = self._array
+        array.num = 0
         self._each(self._space, self._func, self._data)
-        where = int(pb.ffi.cast("uintptr_t", self._array.arr))
-        if where != self._where or len(self._view) != self._array.num:
-            size = pb.ffi.sizeof("cpFloat") * self._array.num
-            self._view = np.frombuffer(pb.ffi.buffer(self._array.arr, size))
-            self._where = where
+        if array.arr != self._where or self._count != array.num:  # pymunk's buffer moved
+            size = pb.ffi.sizeof("cpFloat") * array.num
+            self._view = np.frombuffer(pb.ffi.buffer(array.arr, size))
+            self._where, self._count = array.arr, array.num
         return self._view

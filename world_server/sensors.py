@@ -1,4 +1,4 @@
-"""Infra-red distance sensors: 8 rays per robot, cast for all robots in one numpy computation.
+"""Infra-red distance sensors: 8 rays per robot, cast for all robots in one compiled loop.
 
 Ray order and angle convention (angles in degrees, relative to the robot's heading; a positive
 angle turns clockwise on screen, since the y axis points down):
@@ -28,9 +28,11 @@ collision slop) reads 0 rather than seeing past the wall.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from swarm_protocol.compiled import kernel
 
 N_RAYS = 8
 
@@ -57,7 +59,6 @@ class RayLayout:
     direction: np.ndarray
     rim_units: np.ndarray
     range_units: float
-    complex_columns: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
 
     @classmethod
     def build(cls, radius_units: float, config: SensorConfig) -> RayLayout:
@@ -72,10 +73,8 @@ class RayLayout:
         return cls(origin, d, rim, float(config.range_units))
 
     def __post_init__(self) -> None:
-        # per-ray constants as (8, 1) complex columns: origin, conj(origin), dir, conj(dir)
-        o = (self.origin[:, 0] + 1j * self.origin[:, 1])[:, None]
-        d = (self.direction[:, 0] + 1j * self.direction[:, 1])[:, None]
-        object.__setattr__(self, "complex_columns", (o, np.conj(o), d, np.conj(d)))
+        for name in ("origin", "direction", "rim_units"):  # what the kernel takes
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), float))
 
     def world_rays(
         self, xy: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray
@@ -110,9 +109,7 @@ class WallIndex:
         params = np.zeros((n + 1, 4))
         params[:n] = np.stack([w[:, 0], w[:, 1], ex, ey], axis=1)
         params[n] = (1e12, 1e12, 0.0, 0.0)  # a far, zero-length wall that is never hit
-        self.params = params
-        self.start_c = params[:, 0] + 1j * params[:, 1]  # wall start A as x + iy
-        self.edge_c = params[:, 2] + 1j * params[:, 3]  # wall edge E = B - A
+        self.params = params  # per wall: start A (x, y), edge E = B - A (x, y)
         self.inv_cell = 1.0 / float(cell_units)
         self.origin = np.array([bounds[0], bounds[1]], dtype=float)
         # one spare column and row: a robot on the bounds' far edge still has a cell
@@ -131,21 +128,7 @@ class WallIndex:
         self.counts = np.array([len(x) for x in lists], dtype=np.int64)
         self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]]).astype(np.int64)
         self.flat = np.concatenate(lists).astype(np.int64)
-        self._cell_weights = np.array([1, self.cols], dtype=np.int64)
-
-    def candidates(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pairs (owner robot, wall) to test, grouped by robot, and each robot's first pair.
-
-        Every cell lists at least one wall (a never-hit dummy if none is in reach), so every
-        robot owns at least one pair.
-        """
-        cr = ((xy - self.origin) * self.inv_cell).astype(np.int64)  # robots lie inside bounds
-        cell = cr @ self._cell_weights
-        counts = self.counts[cell]
-        first = counts.cumsum() - counts  # methods, not np.cumsum / np.repeat: their Python
-        owner = np.arange(len(xy)).repeat(counts)  # wrappers cost 28% of this function
-        pos = np.arange(len(owner)) + (self.starts[cell] - first).repeat(counts)
-        return owner, self.flat[pos], first
+        self.kernel = _cast_kernel()  # compiled (or loaded) now, before the first tick
 
 
 def cast_rays(
@@ -155,6 +138,8 @@ def cast_rays(
     walls: WallIndex,
     *,
     robot_radius: float | None = None,
+    active: np.ndarray | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Readings (N, 8) in [0, 1] for robots at `xy` (N, 2) heading along `heading` (N, 2).
 
@@ -163,58 +148,96 @@ def cast_rays(
     ``D``. For a wall ``A + s E``, ``t = ((A - Q) x E) / (D x E)`` and ``s = ((A - Q) x D) /
     (D x E)``: the ray hits when ``t >= 0`` and ``0 <= s <= 1``. Ray-disc (`robot_radius`
     given: a shared arena, where every robot is a disc of that radius the others see): with
-    ``F = C - Q``, ``t = F.D - sqrt((F.D)^2 - F.F + r^2)``; a robot's own disc is skipped.
-    Reading = ``clip((t - rim) / range, 0, 1)`` with the smallest hit ``t``.
+    ``F = C - Q``, ``t = F.D - sqrt((F.D)^2 - F.F + r^2)``; a robot's own disc is skipped, and
+    only robots within reach (2 radii + range) are tried. Reading = ``clip((t - rim) / range,
+    0, 1)`` with the smallest hit ``t``. Rows of robots not `active` are NaN.
 
-    Plane vectors are complex numbers (x + iy): a rotation is one multiplication and the cross
-    product ``u x v`` is ``Im(conj(u) v)``, which halves the number of numpy calls per tick.
-    """
-    z = np.ascontiguousarray(xy).view(np.complex128)[:, 0]
-    turn_back = np.conj(np.ascontiguousarray(heading).view(np.complex128)[:, 0])
-    owner, wall, first = walls.candidates(xy)
-    back = turn_back[owner]
-    a = (walls.start_c[wall] - z[owner]) * back  # wall start, robot frame
-    e = walls.edge_c[wall] * back  # wall edge, robot frame
-    _, conj_o, d, conj_d = layout.complex_columns
-    x = np.conj(a) - conj_o  # (8, P): conj(A - Q)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = (conj_d * e).imag  # D x E
-        t = (x * e).imag / denom
-        u = (x * d).imag / denom
-        t[~(np.minimum(t, np.minimum(u, 1.0 - u)) >= 0.0)] = np.inf  # NaN counts as a miss
-        dist = np.minimum.reduceat(t, first, axis=1).T  # (N, 8)
-        if robot_radius is not None and len(xy) > 1:
-            dist = np.minimum(dist, _disc_distances(xy, heading, layout, robot_radius))
-    reading = (dist - layout.rim_units) * (1.0 / layout.range_units)
-    return np.minimum(np.maximum(reading, 0.0, out=reading), 1.0, out=reading)
-
-
-def _disc_distances(
-    xy: np.ndarray, heading: np.ndarray, layout: RayLayout, radius: float
-) -> np.ndarray:
-    """Distance along every ray to the nearest other robot's disc: (N, 8).
-
-    Only pairs of robots whose centres are within reach (2 radii + range) are tested; each pair
-    is solved in the observing robot's frame, like the walls.
+    One compiled loop over robots (`_cast_kernel`); its arithmetic is that of plane vectors as
+    complex numbers (a rotation is one product, ``u x v`` is ``Im(conj(u) v)``), written out
+    in the order numpy computes them, so the readings are those of the vectorised numpy cast
+    this replaced, to the last bit (``tests/world_server/test_sensors.py`` checks it).
     """
     n = len(xy)
-    z = np.ascontiguousarray(xy).view(np.complex128)[:, 0]
-    reach = 2 * radius + layout.range_units
-    close = np.abs(z[:, None] - z[None, :]) <= reach
-    np.fill_diagonal(close, False)
-    dist = np.full((n, N_RAYS), np.inf)
-    if not close.any():
-        return dist
-    owner, other = np.nonzero(close)
-    turn_back = np.conj(np.ascontiguousarray(heading).view(np.complex128)[owner, 0])
-    c = (z[other] - z[owner]) * turn_back  # other robot's centre in the observer's frame
-    o, _, _, conj_d = layout.complex_columns
-    f = c - o  # (8, P): centre relative to each ray's origin
-    b = (conj_d * f).real  # F . D
-    disc = b * b - (f.real * f.real + f.imag * f.imag) + radius * radius
-    with np.errstate(invalid="ignore"):
-        t = b - np.sqrt(disc)
-    t = np.where((disc >= 0.0) & (b >= 0.0), np.maximum(t, 0.0), np.inf)
-    first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-    dist[owner[first]] = np.minimum.reduceat(t, first, axis=1).T
-    return dist
+    if out is None:
+        out = np.empty((n, N_RAYS))
+    if active is None:
+        active = np.ones(n, dtype=bool)
+    walls.kernel(
+        np.ascontiguousarray(xy, dtype=np.float64),
+        np.ascontiguousarray(heading, dtype=np.float64),
+        *cast_constants(layout, walls, robot_radius=robot_radius),
+        np.ascontiguousarray(active, dtype=np.bool_),
+        out,
+    )
+    return out
+
+
+def cast_constants(
+    layout: RayLayout, walls: WallIndex, *, robot_radius: float | None = None
+) -> tuple:
+    """The kernel's arguments that do not change from one tick to the next."""
+    return (
+        layout.origin, layout.direction, layout.rim_units, 1.0 / layout.range_units,
+        layout.range_units, walls.params, walls.counts, walls.starts, walls.flat,
+        float(walls.origin[0]), float(walls.origin[1]), walls.inv_cell, walls.cols,
+        -1.0 if robot_radius is None else float(robot_radius),
+    )  # fmt: skip
+
+
+@kernel(
+    "void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, f8, f8[:, ::1], i8[::1],"
+    " i8[::1], i8[::1], f8, f8, f8, i8, f8, b1[::1], f8[:, ::1])"
+)
+def _cast_kernel(
+    xy, heading, ray_origin, ray_dir, rim, inv_range, range_units, params, counts, starts,
+    flat, x0, y0, inv_cell, cols, disc_radius, active, out,
+):  # fmt: skip
+    """`cast_rays`, robot by robot; `disc_radius` < 0: no robot discs (isolated)."""
+    n = xy.shape[0]
+    n_rays = ray_origin.shape[0]
+    reach = 2.0 * disc_radius + range_units
+    for i in range(n):
+        if not active[i]:
+            for j in range(n_rays):
+                out[i, j] = np.nan
+            continue
+        zx, zy = xy[i, 0], xy[i, 1]
+        c, s = heading[i, 0], heading[i, 1]  # turning back is multiplying by (c, -s)
+        for j in range(n_rays):
+            out[i, j] = np.inf
+        cell = int((zx - x0) * inv_cell) + int((zy - y0) * inv_cell) * cols
+        for k in range(starts[cell], starts[cell] + counts[cell]):
+            w = flat[k]
+            dr, di = params[w, 0] - zx, params[w, 1] - zy  # A - z
+            ar, ai = dr * c - di * (-s), dr * (-s) + di * c  # (A - z) conj(h)
+            er = params[w, 2] * c - params[w, 3] * (-s)  # E conj(h)
+            ei = params[w, 2] * (-s) + params[w, 3] * c
+            for j in range(n_rays):
+                qr, qi = ray_origin[j, 0], ray_origin[j, 1]
+                ur, ui = ray_dir[j, 0], ray_dir[j, 1]
+                xr, xi = ar - qr, (-ai) - (-qi)  # conj(A - Q)
+                denom = ur * ei + (-ui) * er  # D x E
+                t = (xr * ei + xi * er) / denom
+                u = (xr * ui + xi * ur) / denom
+                if t >= 0.0 and u >= 0.0 and 1.0 - u >= 0.0 and t < out[i, j]:
+                    out[i, j] = t
+        if disc_radius >= 0.0:
+            r2 = disc_radius * disc_radius
+            for m in range(n):
+                if m == i or not active[m]:
+                    continue
+                dx, dy = xy[m, 0] - zx, xy[m, 1] - zy
+                if not np.hypot(dx, dy) <= reach:
+                    continue
+                cr, ci = dx * c - dy * (-s), dx * (-s) + dy * c  # its centre, our frame
+                for j in range(n_rays):
+                    fr, fi = cr - ray_origin[j, 0], ci - ray_origin[j, 1]
+                    b = ray_dir[j, 0] * fr - (-ray_dir[j, 1]) * fi  # F . D
+                    disc = b * b - (fr * fr + fi * fi) + r2
+                    if disc >= 0.0 and b >= 0.0:
+                        t = max(b - np.sqrt(disc), 0.0)
+                        if t < out[i, j]:
+                            out[i, j] = t
+        for j in range(n_rays):
+            reading = (out[i, j] - rim[j]) * inv_range
+            out[i, j] = min(max(reading, 0.0), 1.0)

@@ -1,9 +1,12 @@
 """What each robot visited during its current evaluation: cells, closest approach to the goal.
 
-The world knows positions (the robots do not), so the world records them. Visits are marked
-on a fine grid of side `FINE_CELL_UNITS` whose origin is the arena's ``(xmin, ymin)``; the
-metric grids of DESIGN.md section 4 (sides 8, 16, 20 by default) nest in it, so one visit
-record per evaluation serves every cell side (`coarsen`).
+The world knows positions (the robots do not), so the world records them. Visits are counted
+on a fine grid of side `FINE_CELL_UNITS` whose origin is the arena's ``(xmin, ymin)``: for
+each cell, the steps the robot's centre spent in it (so either definition of a cell's visits
+can be computed: the individuals that entered it, or the time steps spent in it). The metric
+grids of DESIGN.md section 4 (sides 8, 16, 20 by default) nest in it, so one visit record per
+evaluation serves every cell side (`coarsen`). `VisitTracker.record` is one compiled loop
+over robots.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_protocol.compiled import kernel
 from world_server.arena import Arena, CellGrid
 
 FINE_CELL_UNITS = 4.0
@@ -22,6 +26,7 @@ class Trace:
     """One evaluation of one robot, as the world saw it."""
 
     fine_cells: np.ndarray  # sorted fine-cell ids the robot's centre entered (uint16)
+    fine_steps: np.ndarray  # the steps it spent in each of them (uint16, saturating)
     end_xy: tuple[float, float]
     end_heading_rad: float
     goal_distance_units: float  # closest approach of the robot's centre to the goal point
@@ -30,7 +35,7 @@ class Trace:
 
 
 class VisitTracker:
-    """Per-robot visit bitmaps on the fine grid, updated every tick for all robots at once."""
+    """Per-robot step counts on the fine grid, updated every tick for all robots at once."""
 
     def __init__(self, arena: Arena, capacity: int, *, goal_radius_units: float = 20.0) -> None:
         self.grid = arena.grid(FINE_CELL_UNITS)
@@ -38,48 +43,78 @@ class VisitTracker:
             raise ValueError("arena too large for 16-bit fine-cell ids")
         self.goal = np.array(arena.goal_xy, dtype=float)
         self.goal_radius = float(goal_radius_units)
-        self._visited = np.zeros((0, self.grid.n_cells), dtype=bool)
+        self._steps = np.zeros((0, self.grid.n_cells), dtype=np.uint16)
         self._best_d2 = np.zeros(0)
         self._path = np.zeros(0)
-        self._origin = np.array(self.grid.origin)
-        self._inv = 1.0 / self.grid.side_units
-        self._cols = np.array([1, self.grid.cols], dtype=np.int64)
-        self._max_cell = np.array([self.grid.cols - 1, self.grid.rows - 1], dtype=np.int64)
+        # origin x, origin y, 1 / side, columns - 1, rows - 1, columns, goal x, goal y
+        g = self.grid
+        self._geometry = np.array(
+            [g.origin[0], g.origin[1], 1.0 / g.side_units, g.cols - 1, g.rows - 1, g.cols,
+             self.goal[0], self.goal[1]]
+        )  # fmt: skip
+        self._record = _record()  # compiled (or loaded) now, before the first tick
         self.resize(capacity)
 
     def resize(self, capacity: int) -> None:
         grow = capacity - len(self._best_d2)
         if grow > 0:
-            self._visited = np.vstack(
-                [self._visited, np.zeros((grow, self.grid.n_cells), dtype=bool)]
+            self._steps = np.vstack(
+                [self._steps, np.zeros((grow, self.grid.n_cells), dtype=np.uint16)]
             )
             self._best_d2 = np.concatenate([self._best_d2, np.full(grow, np.inf)])
             self._path = np.concatenate([self._path, np.zeros(grow)])
-        self._rows = np.arange(len(self._best_d2))
 
     def record(self, xy: np.ndarray, translation_units: np.ndarray) -> None:
-        """Mark the cells of every robot's position (N, 2) after a step, and add the step's
-        achieved translation (N,) to its path (rows of removed robots: NaN)."""
-        cr = ((xy - self._origin) * self._inv).astype(np.int64)
-        np.minimum(np.maximum(cr, 0, out=cr), self._max_cell, out=cr)  # np.clip: 2x slower
-        self._visited[self._rows, cr @ self._cols] = True
-        d = xy - self.goal
-        np.minimum(self._best_d2, np.einsum("ij,ij->i", d, d), out=self._best_d2)
-        self._path += np.abs(translation_units)
+        """Count a step in the cell of every robot's position (N, 2) after a step, and add the
+        step's achieved translation (N,) to its path (rows of removed robots: not finite,
+        skipped)."""
+        self._record(
+            np.ascontiguousarray(xy, dtype=np.float64),
+            np.ascontiguousarray(translation_units, dtype=np.float64),
+            self._geometry, self._steps, self._best_d2, self._path,
+        )  # fmt: skip
 
     def finish(self, row: int, xy: np.ndarray, heading_rad: float) -> Trace:
         """Close robot `row`'s evaluation (its last pose given) and start a fresh record."""
-        cells = np.flatnonzero(self._visited[row]).astype(np.uint16)
+        cells = np.flatnonzero(self._steps[row])
+        steps = self._steps[row, cells]
         dist = float(np.sqrt(self._best_d2[row]))
         path = float(self._path[row])
         self.clear(row)
         end = (float(xy[0]), float(xy[1]))
-        return Trace(cells, end, float(heading_rad), dist, dist <= self.goal_radius, path)
+        return Trace(
+            cells.astype(np.uint16), steps, end, float(heading_rad), dist,
+            dist <= self.goal_radius, path,
+        )  # fmt: skip
 
     def clear(self, row: int) -> None:
-        self._visited[row] = False
+        self._steps[row] = 0
         self._best_d2[row] = np.inf
         self._path[row] = 0.0
+
+
+@kernel("void(f8[:, ::1], f8[::1], f8[::1], u2[:, ::1], f8[::1], f8[::1])")
+def _record(xy, translation, geometry, steps, best_d2, path):
+    """For each robot: one more step in its cell (saturating at 65535), its squared distance
+    to the goal ``dx*dx + dy*dy`` kept if the closest yet, ``|translation|`` added to its path."""
+    x0, y0, inv, max_col, max_row, cols = (
+        geometry[0], geometry[1], geometry[2], geometry[3], geometry[4], geometry[5]
+    )  # fmt: skip
+    gx, gy = geometry[6], geometry[7]
+    for i in range(xy.shape[0]):
+        x, y = xy[i, 0], xy[i, 1]
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        col = min(max(int((x - x0) * inv), 0), int(max_col))
+        row = min(max(int((y - y0) * inv), 0), int(max_row))
+        cell = row * int(cols) + col
+        if steps[i, cell] < 65535:
+            steps[i, cell] += 1
+        dx, dy = x - gx, y - gy
+        d2 = dx * dx + dy * dy
+        if d2 < best_d2[i]:
+            best_d2[i] = d2
+        path[i] += abs(translation[i])
 
 
 def coarsen(fine_cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:

@@ -19,15 +19,16 @@ copies). No zenoh here: `node` is the shell that serves a World over the network
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
+from swarm_protocol.compiled import kernel
 from swarm_protocol.config import DEFAULT_ARENA
 from swarm_protocol.robot import RobotConfig
 from world_server.arena import Arena, load_arena
 from world_server.physics import Physics, PhysicsConfig
-from world_server.sensors import RayLayout, SensorConfig, WallIndex, cast_rays
+from world_server.sensors import RayLayout, SensorConfig, WallIndex, cast_constants, cast_rays
 
 Mode = Literal["isolated", "shared"]
 _RAD = np.pi / 180.0
@@ -44,9 +45,9 @@ class WorldConfig:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
 
-@dataclass(frozen=True)
-class StepResult:
-    """What one step did, per robot index (rows of removed robots are NaN)."""
+class StepResult(NamedTuple):
+    """What one step did, per robot index (rows of removed robots are NaN). A named tuple:
+    one is made every step."""
 
     readings: np.ndarray  # (N, 8) in [0, 1]
     translation_units: np.ndarray  # (N,) achieved along the heading
@@ -89,6 +90,11 @@ class World:
         self._start_slot: dict[int, int] = {}
         self._limits = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
         self._heading_vec = np.zeros((0, 2))
+        self._trans = np.zeros(0)
+        # compiled (or loaded) now, before the first tick
+        self._before, self._after = _before(), _after()
+        self._cast_kernel = self.walls.kernel
+        self._cast_args: tuple | None = None
 
     @classmethod
     def from_config(cls, config: WorldConfig, robot: RobotConfig | None = None) -> World:
@@ -185,6 +191,7 @@ class World:
             grow = n - len(self.heading_rad)
             self.heading_rad = np.concatenate([self.heading_rad, np.full(grow, np.nan)])
             self._heading_vec = np.vstack([self._heading_vec, np.full((grow, 2), np.nan)])
+            self._trans = np.zeros(n)
         h = np.remainder(heading_rad, _TWO_PI)
         self.heading_rad = self.heading_rad.copy()
         self._heading_vec = self._heading_vec.copy()
@@ -195,44 +202,104 @@ class World:
     # -- stepping ------------------------------------------------------------------------
     def sense(self) -> np.ndarray:
         """Readings (N, 8) of the current poses (NaN rows for removed robots)."""
-        out = np.full((self.capacity, 8), np.nan)
-        act = self.active
-        if act.any():
-            out[act] = self._cast(self.xy[act], self.heading_vec[act])
-        return out
+        return self._cast(self.xy, self._heading_vec, np.empty((self.capacity, 8)))
 
     def step(self, commands: np.ndarray) -> StepResult:
-        """Apply `commands` (N, 2) = (translation units/step, rotation deg/step) to every robot."""
-        cmd = np.asarray(commands, dtype=float).reshape(self.capacity, 2)
-        if not np.isfinite(cmd).all():
-            cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-        cmd = np.minimum(np.maximum(cmd, -self._limits), self._limits)
-        trans, rot_deg = cmd[:, 0], cmd[:, 1]
-        heading = np.remainder(self.heading_rad + rot_deg * _RAD, _TWO_PI)
+        """Apply `commands` (N, 2) = (translation units/step, rotation deg/step) to every robot.
+
+        Two compiled loops around pymunk's step (`_before`, `_after`) and the ray cast; the
+        arrays of the result are the step's own (a later step, reset or placement leaves them
+        as they are).
+        """
+        n = self.capacity
+        phys = self.physics
+        cmd = commands
+        if type(cmd) is not np.ndarray or cmd.dtype != np.float64 or not cmd.flags.c_contiguous:
+            cmd = np.ascontiguousarray(commands, dtype=np.float64)
+        cmd = cmd.reshape(n, 2)
+        phys.sync()
+        active, order = phys.active_mask, phys.order_array
+        heading, rot = np.empty(n), np.empty(n)
         vec = self._heading_vec
-        np.cos(heading, out=vec[:, 0])
-        np.sin(heading, out=vec[:, 1])
-        old_xy = self.xy
-        new_xy = self.physics.step(vec * trans[:, None])
-        moved = (new_xy - old_xy).view(np.complex128)[:, 0]
-        achieved = (moved * np.conj(vec.view(np.complex128)[:, 0])).real
-        self.xy, self.heading_rad = new_xy, heading
-        act = self.active
-        if act.all():
-            readings = self._cast(new_xy, vec)
-        else:
-            readings = self.sense()
-            rot_deg = np.where(act, rot_deg, np.nan)
-        return StepResult(readings, achieved, rot_deg, new_xy, heading)
+        self._before(
+            cmd, self._limits, active, self.heading_rad, heading, vec, rot, self._trans,
+            phys.velocity_array, order,
+        )  # fmt: skip
+        native = phys.advance()
+        xy, achieved, readings = np.empty((n, 2)), np.empty(n), np.empty((n, 8))
+        self._after(native, order, phys.offsets, self.xy, xy, vec, achieved, active)
+        self.xy, self.heading_rad = xy, heading
+        self._cast_kernel(xy, vec, *self._cast_constants, active, readings)
+        return StepResult(readings, achieved, rot, xy, heading)
 
     @property
     def heading_vec(self) -> np.ndarray:
         """Unit heading vectors (N, 2): (cos h, sin h)."""
         return self._heading_vec
 
-    def _cast(self, xy: np.ndarray, heading_vec: np.ndarray) -> np.ndarray:
+    def _cast(self, xy: np.ndarray, heading_vec: np.ndarray, out: np.ndarray) -> np.ndarray:
+        self.physics.sync()
         radius = self.robot.radius_units if self.mode == "shared" else None
-        return cast_rays(xy, heading_vec, self.layout, self.walls, robot_radius=radius)
+        return cast_rays(
+            xy, heading_vec, self.layout, self.walls, robot_radius=radius,
+            active=self.physics.active_mask, out=out,
+        )  # fmt: skip
+
+    @property
+    def _cast_constants(self) -> tuple:
+        """What `cast_rays` hands its kernel besides poses, for the step's direct call."""
+        if self._cast_args is None:
+            radius = self.robot.radius_units if self.mode == "shared" else None
+            self._cast_args = cast_constants(self.layout, self.walls, robot_radius=radius)
+        return self._cast_args
+
+
+@kernel("void(f8[:, ::1], f8[::1], b1[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1],"
+        " f8[::1], i8[::1])")  # fmt: skip
+def _before(commands, limits, active, heading_in, heading, vec, rot, trans, velocity, order):
+    """Steps 1 and 2 of the update order, and the velocities pymunk moves the robots by
+    (in pymunk's body order): commands clipped (a non-finite one counts as zero), headings
+    turned, unit heading vectors, velocity = heading vector x translation."""
+    for i in range(commands.shape[0]):
+        if not active[i]:
+            heading[i] = vec[i, 0] = vec[i, 1] = rot[i] = np.nan
+            trans[i] = 0.0
+            continue
+        t, r = commands[i, 0], commands[i, 1]
+        if not np.isfinite(t):
+            t = 0.0
+        if not np.isfinite(r):
+            r = 0.0
+        t = min(max(t, -limits[0]), limits[0])
+        r = min(max(r, -limits[1]), limits[1])
+        h = np.remainder(heading_in[i] + r * _RAD, _TWO_PI)
+        heading[i] = h
+        vec[i, 0] = np.cos(h)
+        vec[i, 1] = np.sin(h)
+        rot[i] = r
+        trans[i] = t
+    for k in range(order.shape[0]):
+        i = order[k]
+        velocity[2 * k] = vec[i, 0] * trans[i]
+        velocity[2 * k + 1] = vec[i, 1] * trans[i]
+
+
+@kernel("void(f8[::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1])")
+def _after(native, order, offsets, old_xy, xy, vec, achieved, active):
+    """Step 4 of the update order: the new local positions (pymunk's less each robot's copy
+    offset) and the translation achieved, the displacement projected on the new heading
+    (``Re(moved conj(h))``); removed robots' rows are NaN."""
+    for i in range(xy.shape[0]):
+        if not active[i]:
+            xy[i, 0] = xy[i, 1] = achieved[i] = np.nan
+    for k in range(order.shape[0]):
+        i = order[k]
+        x = native[2 * k] - offsets[i, 0]
+        y = native[2 * k + 1] - offsets[i, 1]
+        xy[i, 0] = x
+        xy[i, 1] = y
+        mr, mi = x - old_xy[i, 0], y - old_xy[i, 1]
+        achieved[i] = mr * vec[i, 0] - mi * (-vec[i, 1])
 
 
 def start_layout(arena: Arena, radius_units: float, clearance_units: float = 1.0) -> np.ndarray:

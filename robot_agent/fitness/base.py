@@ -13,15 +13,16 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from swarm_protocol.robot import RobotConfig
 
 
-@dataclass(frozen=True)
-class TickView:
+class TickView(NamedTuple):
+    """One tick of a fitness group's robots (a named tuple: one is made every tick)."""
+
     readings: np.ndarray  # (n, 8) IR readings in [0, 1] the controller acted on
     motors: np.ndarray  # (n, 2) controller outputs in [-1, 1] (translation, rotation)
     sms: np.ndarray  # (n, d) the sensori-motor vector: readings, then motors in [0, 1]

@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 
 from robot_agent.clustering import KMeans
-from robot_agent.entropy import entropy
+from robot_agent.entropy import _entropy, entropy
 from robot_agent.fitness.base import Fitness, FitnessContext, TickView
 
 
@@ -44,6 +44,7 @@ class CuriosityFitness(Fitness):
             self._stream = np.zeros((n, context.steps, context.sms_dim))
             self._t = np.zeros(n, dtype=np.int64)
         self._sms_count = [0] * n
+        _entropy()  # compiled (or loaded) now, before the first evaluation ends
 
     def clustering_epsilon(self) -> float | None:
         return None if self._kmeans else self.config.epsilon

@@ -30,6 +30,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from robot_agent.entropy import _entropy
 from robot_agent.fitness.base import Fitness, FitnessContext, TickView
 from robot_agent.sms_table import SmsTable
 
@@ -62,6 +63,7 @@ class DiscoveryFitness(Fitness):
         self._start_entropy = [0.0] * n
         self._start_counts = [np.zeros(0, dtype=np.int64) for _ in range(n)]
         self._sms_count = [0] * n
+        _entropy()  # compiled (or loaded) now, before the first evaluation ends
 
     def _empty(self) -> SmsTable:
         return SmsTable(self.config.epsilon, self.context.sms_dim)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_agent.fitness.base import Fitness, FitnessContext, TickView
+from swarm_protocol.compiled import kernel
 
 
 @dataclass(frozen=True)
@@ -33,16 +34,30 @@ class DisplacementFitness(Fitness):
         self._ticks = np.zeros(n, dtype=np.int64)
         robot = context.robot
         self._inv = np.array([1.0 / robot.max_translation_units, 1.0 / robot.max_rotation_deg])
+        self._observe = _observe()  # compiled (or loaded) now, before the first tick
 
     def begin(self, row: int) -> None:
         self._sum[row] = 0.0
         self._ticks[row] = 0
 
     def observe(self, tick: TickView) -> None:
-        speed = np.abs(tick.translation_units) * self._inv[0]
-        straight = 1.0 - np.abs(tick.rotation_deg) * self._inv[1]
-        self._sum += speed * straight * tick.readings.min(axis=1)
-        self._ticks += 1
+        self._observe(
+            np.ascontiguousarray(tick.readings), np.ascontiguousarray(tick.translation_units),
+            np.ascontiguousarray(tick.rotation_deg), self._inv, self._sum, self._ticks,
+        )  # fmt: skip
 
     def score(self, row: int, *, end_xy: np.ndarray | None) -> float:
         return float(self._sum[row] / max(1, self._ticks[row]))
+
+
+@kernel("void(f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], i8[::1])")
+def _observe(readings, translation, rotation, inv, total, ticks):
+    """One tick's term of every robot: (|v| / v_max) * (1 - |w| / w_max) * min_i s_i."""
+    for r in range(readings.shape[0]):
+        low = readings[r, 0]
+        for j in range(1, readings.shape[1]):
+            low = min(low, readings[r, j])
+        speed = abs(translation[r]) * inv[0]
+        straight = 1.0 - abs(rotation[r]) * inv[1]
+        total[r] += speed * straight * low
+        ticks[r] += 1

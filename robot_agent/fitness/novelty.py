@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from robot_agent.fitness.base import Fitness, FitnessContext, TickView
+from swarm_protocol.compiled import kernel
 
 
 @dataclass(frozen=True)
@@ -57,12 +58,11 @@ class NoveltyArchive:
         self.evaluations = 0
 
     def novelty(self, b: np.ndarray, others: np.ndarray) -> float:
+        """rho(b): the mean distance to the k nearest of the archive and `others`."""
         ref = np.concatenate([self.points, others.reshape(-1, 2)])
         if len(ref) == 0:
             return 0.0
-        d = np.sqrt(((ref - b) ** 2).sum(axis=1))
-        k = min(self.config.k, len(d))
-        return float(np.sort(d)[:k].mean())
+        return _knn_mean()(ref, np.ascontiguousarray(b, dtype=np.float64), self.config.k)
 
     def offer(self, b: np.ndarray, novelty: float) -> bool:
         """Archive `b` if novel enough; close a generation every generation_length offers."""
@@ -109,6 +109,7 @@ class NoveltyFitness(Fitness):
     def __init__(self, config: NoveltyConfig, context: FitnessContext, n: int) -> None:
         super().__init__(config, context, n)
         self.archives = [NoveltyArchive(config) for _ in range(n)]
+        _knn_mean()  # compiled (or loaded) now, before the first evaluation ends
         self.parent_b: list[np.ndarray | None] = [None] * n
         self._last_b: list[np.ndarray | None] = [None] * n
 
@@ -150,3 +151,24 @@ class NoveltyFitness(Fitness):
         self.archives[row].set_state(state["archive"])
         p = state["parent"]
         self.parent_b[row] = None if p is None else np.frombuffer(p, dtype="<f8").copy()
+
+
+@kernel("f8(f8[:, ::1], f8[::1], i8)")
+def _knn_mean(points, b, k):
+    """The mean Euclidean distance from `b` to its `k` nearest `points` (all, if fewer): the
+    k smallest distances found one by one, summed from the nearest."""
+    n = points.shape[0]
+    d = np.empty(n)
+    for i in range(n):
+        dx, dy = points[i, 0] - b[0], points[i, 1] - b[1]
+        d[i] = np.sqrt(dx * dx + dy * dy)
+    k = min(k, n)
+    total = 0.0
+    for m in range(k):  # a partial selection sort: k is small (15)
+        best = m
+        for i in range(m + 1, n):
+            if d[i] < d[best]:
+                best = i
+        d[m], d[best] = d[best], d[m]
+        total += d[m]
+    return total / k

@@ -61,7 +61,7 @@ def test_visits_read_back_whole_after_writes_cut_short(tmp_path):
     assert table.open() == 0
     cells = [np.array([3, 4, 5], np.uint16), np.array([7], np.uint16)]
     for e, c in enumerate(cells):
-        table.append(_row(e), c)
+        table.append(_row(e), c, c + 1)
     table.close()
     with open(table.visits, "ab") as fh:
         fh.write(b"\x09")  # half of a third evaluation's first cell
@@ -74,15 +74,16 @@ def test_visits_read_back_whole_after_writes_cut_short(tmp_path):
     assert again.open() == 2
     assert again.read_table()["evaluation"].tolist() == [0, 1]
     assert [v.tolist() for v in again.read_visits()] == [[3, 4, 5], [7]]
-    again.append(_row(2), np.array([1], np.uint16))
+    again.append(_row(2), np.array([1], np.uint16), np.array([9], np.uint16))
     again.close()
     assert [v.tolist() for v in again.read_visits()] == [[3, 4, 5], [7], [1]]
+    assert [v.tolist() for v in again.read_visits(steps=True)] == [[4, 5, 6], [8], [9]]
 
 
 def test_a_row_whose_visits_never_reached_the_disk_is_not_kept(tmp_path):
     table = RunTable(tmp_path / "run-00")
     table.open()
-    table.append(_row(0), np.array([3], np.uint16))
+    table.append(_row(0), np.array([3], np.uint16), np.array([1], np.uint16))
     table.close()
     with open(table.csv, "a") as fh:  # a row without its cells (not how we write, but a
         fh.write(",".join("0" for _ in COLUMNS) + "\n")  # hand-edited file must not break it)

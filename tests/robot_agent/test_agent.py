@@ -165,30 +165,41 @@ def test_unknown_fitness_and_mismatched_sense_are_errors():
         agent.act(Sense(0, (5,), np.ones((1, 8)), np.zeros(1), np.zeros(1)))
 
 
-@pytest.mark.parametrize(
-    ("fitnesses", "loads_numba"),
-    [(["novelty", "displacement"], False), (["curiosity"], True), (["discovery"], True)],
-)
-def test_only_robots_that_cluster_load_the_compiled_search(fitnesses, loads_numba):
-    """numba costs a process ~50 MB and half a second: novelty and displacement never load it."""
+@pytest.mark.processes
+def test_every_kernel_is_compiled_when_the_batch_is_made_never_during_a_tick():
+    """In a fresh process: numba compiles (or loads from its cache) while the agents and the
+    world are made, and not once while they tick."""
     import subprocess
     import sys
 
     code = (
-        "import sys, numpy as np\n"
-        "from robot_agent.agent import AgentBatch, robot_seed\n"
-        "from swarm_protocol.messages import Sense\n"
-        f"f = {fitnesses!r}\n"
-        "b = AgentBatch(list(range(len(f))), f, [robot_seed(0, r) for r in range(len(f))])\n"
-        "z = np.zeros(len(f))\n"
-        "for t in range(3):\n"
-        "    b.act(Sense(t, b.robot_ids, np.ones((len(f), 8)), z, z, np.zeros((len(f), 2))))\n"
-        "print('numba' in sys.modules)\n"
+        "import numpy as np\n"
+        "from numba.core import event\n"
+        "from robot_agent.agent import AgentBatch, AgentConfig, robot_seed\n"
+        "from world_server.loop import WorldLoop\n"
+        "from world_server.world import World\n"
+        "f = ['curiosity', 'discovery', 'displacement', 'novelty']\n"
+        "b = AgentBatch(list(range(4)), f, [robot_seed(0, r) for r in range(4)],\n"
+        "               config=AgentConfig(2, 30))\n"
+        "loop = WorldLoop(World('hard'), steps=30, protocol='paper', goal_radius_units=20.0)\n"
+        "slots = loop.add((0, 1, 2, 3))\n"
+        "class Count(event.Listener):\n"
+        "    n = 0\n"
+        "    def on_start(self, e): Count.n += 1\n"
+        "    def on_end(self, e): pass\n"
+        "with event.install_listener('numba:compile', Count()):\n"
+        "    sense = loop.sense(slots, b.robot_ids, tick=0, position=True)\n"
+        "    for t in range(70):\n"
+        "        act, _ = b.act(sense)\n"
+        "        loop.take_act(slots, act)\n"
+        "        loop.step()\n"
+        "        sense = loop.sense(slots, b.robot_ids, tick=loop.tick, position=True)\n"
+        "print(Count.n, int(b.evaluation.min()))\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
     )
-    assert out.stdout.strip() == str(loads_numba)
+    assert out.stdout.split() == ["0", "2"]  # no compilation; both evaluations of each done
 
 
 def test_the_batch_hands_ticks_to_every_fitness_that_observes_them():

@@ -14,7 +14,7 @@ def test_output_biases_alone_give_tanh_of_the_bias():
     c = MLPController()
     g = np.zeros((1, 112))
     g[0, -2:] = [0.5, -2.0]  # b2
-    out = c.act(c.unpack(g), np.random.default_rng(0).random((1, 8)))
+    out = c.act(g, np.random.default_rng(0).random((1, 8)))
     assert np.allclose(out, np.tanh([[0.5, -2.0]]), atol=0, rtol=0)
 
 
@@ -30,7 +30,7 @@ def test_hand_computed_forward_pass_follows_the_genome_layout():
     x = np.array([[0.4, 0, 0, 0.8, 0, 0, 0, 0]])
     h = np.tanh([0.8 + 0.1, -0.5 * 0.4 + 0.2])
     expected = np.tanh([h[0], 0.5 * h[0] + 0.5 * h[1] - 0.1])
-    assert np.allclose(c.act(c.unpack(g), x)[0], expected, rtol=0, atol=1e-15)
+    assert np.allclose(c.act(g, x)[0], expected, rtol=0, atol=1e-15)
 
 
 def test_a_robot_computes_the_same_alone_or_in_a_batch():
@@ -38,8 +38,8 @@ def test_a_robot_computes_the_same_alone_or_in_a_batch():
     rng = np.random.default_rng(1)
     g = rng.normal(0, 1, (300, 112))
     x = rng.random((300, 8))
-    batch = c.act(c.unpack(g), x)
+    batch = c.act(g, x)
     for k in (0, 1, 7, 150, 299):
-        alone = c.act(c.unpack(g[k : k + 1]), x[k : k + 1])
+        alone = c.act(g[k : k + 1], x[k : k + 1])
         assert np.array_equal(alone[0], batch[k])
     assert np.all(np.abs(batch) <= 1)

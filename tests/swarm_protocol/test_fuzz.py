@@ -49,12 +49,26 @@ def _valid(kind):
         ),
         "eval": m.EvalReport(3, 1, 7, 1.5, math.nan, 0.2, "accepted", False, 0, 40),
         "trace": m.TraceMessage(
-            3, 1, 7, np.arange(5, dtype=np.uint16), (1.0, 2.0), 0.5, 30.0, False, 100.0
+            3,
+            1,
+            7,
+            np.arange(5, dtype=np.uint16),
+            np.arange(1, 6, dtype=np.uint16),
+            (1.0, 2.0),
+            0.5,
+            30.0,
+            False,
+            100.0,
         ),
         "sms": m.SmsShare(3, 1, b"table"),
         "snapshot": m.WorldSnapshot(7, ids, np.zeros((k, 2)), np.zeros(k)),
         "status": m.WorldStatus(7, ids, ("agent-3",), 50.0, "lockstep", {"undecodable": 2}),
     }[kind]
+
+
+def _fields(msg) -> dict:
+    """A message's fields: named tuples (the per-tick ones) or dataclasses."""
+    return msg._asdict() if hasattr(msg, "_asdict") else vars(msg)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -67,7 +81,7 @@ def test_valid_messages_round_trip(kind):
         robot_ids=(3, 4) if kind in ("sense", "act") else None,
     )
     assert type(back) is type(msg)
-    for name, value in vars(msg).items():
+    for name, value in _fields(msg).items():
         other = getattr(back, name)
         if isinstance(value, np.ndarray):
             assert np.array_equal(value, other)
@@ -121,7 +135,7 @@ def test_one_corrupted_field_is_refused_or_kept_valid(kind, key, value):
         msg = codec.decode(codec.packb(d), kind, robot_id=3, robot_ids=(3, 4))
     except MessageError:
         return
-    for name, v in vars(msg).items():  # whatever got through is finite and well-shaped
+    for name, v in _fields(msg).items():  # whatever got through is finite and well-shaped
         if isinstance(v, np.ndarray) and v.dtype.kind == "f" and name != "xy":
             assert np.isfinite(v).all()
         if isinstance(v, float) and name != "parent_fitness":

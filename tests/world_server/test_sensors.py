@@ -133,3 +133,33 @@ def test_world_in_shared_mode_senses_other_robots_and_isolated_does_not():
         world.xy[:] = [[100.0, 50.0], [125.0, 50.0]]
         readings = world.sense()
         assert (readings[0, 2] < 1.0) == sees
+
+
+def test_the_compiled_cast_equals_the_numpy_cast_it_replaced():
+    """Within 1e-12, not to the bit: numpy's complex product fuses multiplies and adds where
+    the CPU has FMA (a quarter of its products differ from the plain formula in the last bit
+    on this project's AVX-512 machine), so the numpy cast's last bits depended on the CPU; the
+    compiled cast computes the plain formula, in a fixed order, on any machine."""
+    from tests.world_server import numpy_rays
+
+    rng = np.random.default_rng(11)
+    for name in ("hard", "medium"):
+        arena = load_arena(name)
+        index = WallIndex(arena.walls, arena.bounds, R + RANGE)
+        x0, y0, x1, y1 = arena.bounds
+        pts = rng.uniform([x0 + 1, y0 + 1], [x1 - 1, y1 - 1], (3000, 2))
+        h = rng.uniform(0, 2 * np.pi, len(pts))
+        vec = np.stack([np.cos(h), np.sin(h)], axis=1)
+        got = cast_rays(pts, vec, LAYOUT, index)
+        want = numpy_rays.cast_rays(pts, vec, LAYOUT, index)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        # a shared arena: 40 robots crowded near one point see each other's discs
+        crowd = arena.start_xy + rng.normal(0, 25, (40, 2))
+        crowd = crowd[arena.contains(crowd)]
+        vc = vec[: len(crowd)]
+        got = cast_rays(crowd, vc, LAYOUT, index, robot_radius=R)
+        want = numpy_rays.cast_rays(crowd, vc, LAYOUT, index, robot_radius=R)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        assert (got < 1).mean() > 0.3
+        alone = np.array([cast_rays(crowd[[k]], vc[[k]], LAYOUT, index)[0] for k in range(5)])
+        assert np.array_equal(alone, cast_rays(crowd, vc, LAYOUT, index)[:5])  # batch-free

@@ -1,0 +1,46 @@
+"""Compiled per-tick loops (DESIGN.md section 7): numba, with explicit signatures, cached on
+disk, compiled before the first tick.
+
+``@kernel(signature)`` turns a function into a zero-argument one that returns it compiled
+for exactly `signature`, once per process: the objects that step robots (`World`,
+`VisitTracker`, `AgentBatch` ...) call it when they are made, so the machine code is loaded
+from numba's on-disk cache (or compiled) before the first tick, never mid-run, and a call
+with other types is an error rather than a silent second compilation. numba itself is
+imported only then: a process that never steps a robot (the observer, the report) does not
+pay for it. Where no cache directory is writable (a read-only install, no home) the kernel
+is compiled without a cache, every process anew, instead of failing.
+
+Numerics: numba's default (no ``fastmath``) lets LLVM neither reorder floating-point sums nor
+fuse a multiply and an add, so every loop sums in the order it is written, whatever the
+machine's SIMD width: an isolated robot's numbers do not depend on the batch, and the same
+seed gives the same run on any machine. Kernels loop over robots one at a time (no threads).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Callable
+
+log = logging.getLogger(__name__)
+
+
+def kernel(signature: str) -> Callable[[Callable], Callable[[], Callable]]:
+    """``fn`` -> a function that returns ``fn`` compiled for `signature` (once per process)."""
+
+    def wrap(fn: Callable) -> Callable[[], Callable]:
+        @functools.cache
+        def compiled() -> Callable:
+            import numba
+
+            options = {"error_model": "numpy"}  # x / 0 is inf or NaN, as in numpy
+            try:
+                return numba.njit(signature, cache=True, **options)(fn)
+            except RuntimeError as err:  # numba: "cannot cache ...: no locator available"
+                log.warning("compiling %s without a disk cache: %s", fn.__qualname__, err)
+                return numba.njit(signature, **options)(fn)
+
+        compiled.python = fn  # the plain function, for tests and for reading
+        return compiled
+
+    return wrap
