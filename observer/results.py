@@ -78,9 +78,13 @@ def evaluation_row(report: Any, trace: Any, *, cells_visited: int, tick: int) ->
 
 
 def format_row(values: dict, columns: Sequence[str] = COLUMNS) -> str:
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow([_cell(values[c]) for c in columns])
-    return buf.getvalue()
+    """One CSV line; a text cell is quoted only if it needs it (the csv module's rule)."""
+    cells = [_cell(values[c]) for c in columns]
+    if any(isinstance(c, str) and ("," in c or '"' in c or "\n" in c) for c in cells):
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow(cells)
+        return buf.getvalue()
+    return ",".join(map(str, cells)) + "\n"
 
 
 def _cell(v: object) -> object:
@@ -202,7 +206,7 @@ class RunTable:
         counts = self._read_index()
         path = self.steps if steps else self.visits
         raw = path.read_bytes() if path.exists() else b""
-        ids = np.frombuffer(raw[: len(raw) // 2 * 2], dtype="<u2")
+        ids = np.frombuffer(raw[: len(raw) // 2 * 2], dtype="<u2").astype(np.uint16)  # writable
         whole = int(np.searchsorted(np.cumsum(counts), len(ids), side="right"))
         counts = counts[:whole]
         return np.split(ids[: int(counts.sum())], np.cumsum(counts)[:-1]) if len(counts) else []

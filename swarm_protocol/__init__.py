@@ -6,4 +6,4 @@ msgpack codec, `config` loads frozen typed configs from TOML (unknown keys are e
 zenoh except `node`, the one place where sessions are opened.
 """
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: a Sense's and an Act's numbers in one buffer each

@@ -59,36 +59,52 @@ _DTYPES = {
     name: (_np.dtype(name), _np.dtype(name).newbyteorder("="))
     for name in ("<f8", "<i8", "<u2", "u1")
 }
+_F8, _F8N = _DTYPES["<f8"]
+_I8, _I8N = _DTYPES["<i8"]
 
 
 def _arr(a: _np.ndarray, dtype: str) -> bytes:
     return _np.ascontiguousarray(a, dtype=dtype).tobytes()
 
 
+def _concat(parts: list, dtype: str) -> bytes:
+    return b"".join(_np.ascontiguousarray(a, dtype=dtype).tobytes() for a in parts)
+
+
+_XY, _POSE = 1, 2  # a Sense's optional parts
+
+
 def encode(msg: object) -> bytes:
     """The msgpack payload of a message object."""
     if isinstance(msg, _m.Sense):
+        # per tick: every number in one little-endian float64 buffer (readings, translation,
+        # rotation, then the optional position and start pose), one copy and one check to decode
+        parts = [msg.readings, msg.translation_units, msg.rotation_deg]
+        layout = 0
+        if msg.xy is not None:
+            parts.append(msg.xy)
+            layout |= _XY
+        if msg.start_pose is not None:
+            parts.append(msg.start_pose)
+            layout |= _POSE
         d = {
             "k": "sense",
             "tick": msg.tick,
             "robots": list(msg.robot_ids),
-            "readings": _arr(msg.readings, "<f8"),
-            "trans": _arr(msg.translation_units, "<f8"),
-            "rot": _arr(msg.rotation_deg, "<f8"),
-            "xy": None if msg.xy is None else _arr(msg.xy, "<f8"),
             "inc": msg.incarnation,
-            "pose": None if msg.start_pose is None else _arr(msg.start_pose, "<f8"),
+            "layout": layout,
+            "f": _concat(parts, "<f8"),
         }
     elif isinstance(msg, _m.Act):
+        floats = [msg.commands] if msg.place is None else [msg.commands, msg.place]
         d = {
             "k": "act",
             "tick": msg.tick,
             "robots": list(msg.robot_ids),
-            "cmd": _arr(msg.commands, "<f8"),
-            "eval": _arr(msg.evaluation, "<i8"),
-            "step": _arr(msg.step, "<i8"),
+            "f": _concat(floats, "<f8"),
+            "i": _concat([msg.evaluation, msg.step], "<i8"),
             "done": _arr(msg.done, "u1"),
-            "place": None if msg.place is None else _arr(msg.place, "<f8"),
+            "place": msg.place is not None,
         }
     elif isinstance(msg, _m.EvalReport):
         d = {
@@ -259,41 +275,62 @@ def _robot(d: dict, expected: int | None) -> int:
     return rid
 
 
+def _floats(d: dict, key: str, size: int, exact: int) -> _np.ndarray:
+    """The float64 buffer `key` of `size` values, a writable native-order copy whose first
+    `exact` values must be finite and the rest finite or NaN (position and pose rows of robots
+    they do not concern)."""
+    raw = d[key]
+    if not isinstance(raw, bytes | bytearray):
+        raise MessageError("bad-field", f"{key} must be bytes")
+    if len(raw) != 8 * size:
+        raise MessageError("wrong-shape", f"{key} holds {len(raw)} bytes, expected {8 * size}")
+    a = _np.frombuffer(raw, dtype=_F8).astype(_F8N)
+    head = a[:exact]
+    if not _math.isfinite(head.sum()) and not bool(_np.isfinite(head).all()):
+        raise MessageError("non-finite", f"{key} has non-finite values")
+    if exact < size and bool(_np.isinf(a[exact:]).any()):
+        raise MessageError("non-finite", f"{key} has infinite values")
+    return a
+
+
 def _sense(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Sense:
     ids = _robots(d, rids)
     k = len(ids)
-    xy = None if d["xy"] is None else _array(d, "xy", "<f8", (k, 2), nan_ok=True)
-    pose = d.get("pose")
-    pose = None if pose is None else _array(d, "pose", "<f8", (k, 3), nan_ok=True)
+    layout = _int(d, "layout", 0, 4)
+    size = 10 * k + (2 * k if layout & _XY else 0) + (3 * k if layout & _POSE else 0)
+    a = _floats(d, "f", size, 10 * k)
+    xy = pose = None
+    at = 10 * k
+    if layout & _XY:
+        xy = a[at : at + 2 * k].reshape(k, 2)
+        at += 2 * k
+    if layout & _POSE:
+        pose = a[at : at + 3 * k].reshape(k, 3)
     return _m.Sense(
-        _int(d, "tick"),
-        ids,
-        _array(d, "readings", "<f8", (k, 8)),
-        _array(d, "trans", "<f8", (k,)),
-        _array(d, "rot", "<f8", (k,)),
-        xy,
-        _int(d, "inc"),
-        pose,
-    )
+        _int(d, "tick"), ids, a[: 8 * k].reshape(k, 8), a[8 * k : 9 * k], a[9 * k : 10 * k], xy,
+        _int(d, "inc"), pose,
+    )  # fmt: skip
 
 
 def _act(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Act:
     ids = _robots(d, rids)
     k = len(ids)
-    place = d.get("place")
-    place = None if place is None else _array(d, "place", "<f8", (k, 3), nan_ok=True)
-    step = _array(d, "step", "<i8", (k,))
-    if place is None and step.min(initial=0) < 0:
+    placing = d["place"]
+    if not isinstance(placing, bool):
+        raise MessageError("bad-field", "place must be a boolean")
+    f = _floats(d, "f", 5 * k if placing else 2 * k, 2 * k)
+    raw = d["i"]
+    if not isinstance(raw, bytes | bytearray) or len(raw) != 16 * k:
+        raise MessageError("wrong-shape", f"i must hold {16 * k} bytes")
+    ints = _np.frombuffer(raw, dtype=_I8).astype(_I8N)
+    step = ints[k:]
+    if not placing and step.min(initial=0) < 0:
         raise MessageError("bad-field", "a negative step is only for an act that places")
     return _m.Act(
-        _int(d, "tick"),
-        ids,
-        _array(d, "cmd", "<f8", (k, 2)),
-        _array(d, "eval", "<i8", (k,)),
-        step,
+        _int(d, "tick"), ids, f[: 2 * k].reshape(k, 2), ints[:k], step,
         _array(d, "done", "u1", (k,)).astype(bool),
-        place,
-    )
+        f[2 * k :].reshape(k, 3) if placing else None,
+    )  # fmt: skip
 
 
 def _eval(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.EvalReport:

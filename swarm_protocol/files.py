@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -67,7 +68,8 @@ class Checkpoints:
     def __init__(self, directory: Path) -> None:
         self.directory = Path(directory)
         self.legacy = self.directory / "state.bin"
-        self._written: list[Path] | None = None  # files on disk, once listed
+        self._prefix = os.path.join(str(self.directory), "state-")  # paths as strings: cheap
+        self._written: list[str] | None = None  # files on disk, once listed
 
     def _files(self) -> list[Path]:
         """The checkpoint files present, oldest first (an older layout's state.bin first)."""
@@ -98,10 +100,17 @@ class Checkpoints:
         """Record that `evaluations` are complete, with the state to resume from."""
         if self._written is None:  # listed once: later checkpoints know what they replace
             self.directory.mkdir(parents=True, exist_ok=True)
-            self._written = self._files()
-        new = self.directory / f"state-{evaluations}.bin"
-        write_atomic(new, _MAGIC + evaluations.to_bytes(8, "little") + state)
+            self._written = [str(p) for p in self._files()]
+        new = f"{self._prefix}{evaluations}.bin"
+        tmp = new + ".tmp"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            os.write(fd, _MAGIC + evaluations.to_bytes(8, "little") + state)
+        finally:
+            os.close(fd)
+        os.replace(tmp, new)
         for path in self._written:
             if path != new:
-                path.unlink(missing_ok=True)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(path)
         self._written = [new]

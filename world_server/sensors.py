@@ -152,49 +152,78 @@ def cast_rays(
     only robots within reach (2 radii + range) are tried. Reading = ``clip((t - rim) / range,
     0, 1)`` with the smallest hit ``t``. Rows of robots not `active` are NaN.
 
-    One compiled loop over robots (`_cast_kernel`); its arithmetic is that of plane vectors as
-    complex numbers (a rotation is one product, ``u x v`` is ``Im(conj(u) v)``), written out
-    in the order numpy computes them, so the readings are those of the vectorised numpy cast
-    this replaced, to the last bit (``tests/world_server/test_sensors.py`` checks it).
+    One compiled loop over robots (`_cast_kernel`), whose arithmetic is that of plane vectors
+    as complex numbers (a rotation is one product, ``u x v`` is ``Im(conj(u) v)``) written out
+    as plain products and sums in a fixed order: the same readings on any machine (the
+    vectorised numpy cast it replaced relied on numpy's complex product, which fuses
+    multiplies and adds where the CPU can, so its last bits depended on the machine).
     """
     n = len(xy)
     if out is None:
         out = np.empty((n, N_RAYS))
     if active is None:
         active = np.ones(n, dtype=bool)
+    xy = np.array(xy, dtype=np.float64, order="C")  # the kernel's in-out positions: a copy
     walls.kernel(
-        np.ascontiguousarray(xy, dtype=np.float64),
-        np.ascontiguousarray(heading, dtype=np.float64),
-        *cast_constants(layout, walls, robot_radius=robot_radius),
-        np.ascontiguousarray(active, dtype=np.bool_),
-        out,
-    )
+        _NO_NATIVE, _NO_ORDER, xy, xy, xy, np.ascontiguousarray(heading, dtype=np.float64),
+        np.empty(n), np.ascontiguousarray(active, dtype=np.bool_),
+        *cast_constants(layout, walls, robot_radius=robot_radius), out,
+    )  # fmt: skip
     return out
+
+
+_NO_NATIVE = np.zeros(0)
+_NO_ORDER = np.zeros(0, dtype=np.int64)
 
 
 def cast_constants(
     layout: RayLayout, walls: WallIndex, *, robot_radius: float | None = None
 ) -> tuple:
-    """The kernel's arguments that do not change from one tick to the next."""
-    return (
-        layout.origin, layout.direction, layout.rim_units, 1.0 / layout.range_units,
-        layout.range_units, walls.params, walls.counts, walls.starts, walls.flat,
-        float(walls.origin[0]), float(walls.origin[1]), walls.inv_cell, walls.cols,
-        -1.0 if robot_radius is None else float(robot_radius),
+    """The kernel's arguments that do not change from one tick to the next: the rays (8, 5)
+    = cast origin x, y, direction x, y, rim distance; the walls; the cell index (C, 2) = first
+    candidate, count; the scalars 1 / range, range, index origin x, y, 1 / cell, columns,
+    disc radius (-1: robots do not see each other)."""
+    rays = np.ascontiguousarray(
+        np.column_stack([layout.origin, layout.direction, layout.rim_units]), dtype=np.float64
+    )
+    index = np.ascontiguousarray(np.column_stack([walls.starts, walls.counts]), dtype=np.int64)
+    geometry = np.array(
+        [1.0 / layout.range_units, layout.range_units, walls.origin[0], walls.origin[1],
+         walls.inv_cell, walls.cols, -1.0 if robot_radius is None else float(robot_radius)]
     )  # fmt: skip
+    return rays, walls.params, index, walls.flat, geometry
 
 
 @kernel(
-    "void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, f8, f8[:, ::1], i8[::1],"
-    " i8[::1], i8[::1], f8, f8, f8, i8, f8, b1[::1], f8[:, ::1])"
+    "void(f8[::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1],"
+    " f8[:, ::1], f8[:, ::1], i8[:, ::1], i8[::1], f8[::1], f8[:, ::1])"
 )
 def _cast_kernel(
-    xy, heading, ray_origin, ray_dir, rim, inv_range, range_units, params, counts, starts,
-    flat, x0, y0, inv_cell, cols, disc_radius, active, out,
+    native, order, offsets, old_xy, xy, heading, achieved, active, rays, params, index, flat,
+    geometry, out,
 ):  # fmt: skip
-    """`cast_rays`, robot by robot; `disc_radius` < 0: no robot discs (isolated)."""
+    """`cast_rays`, robot by robot. A world's step hands in pymunk's positions (`native`, in
+    pymunk's body `order`, less each robot's copy `offsets`): they become `xy` first, with the
+    translation achieved, the displacement projected on the new heading (``Re(moved
+    conj(h))``), removed robots' rows NaN. Without them (empty `native`), `xy` is read as is."""
     n = xy.shape[0]
-    n_rays = ray_origin.shape[0]
+    n_rays = rays.shape[0]
+    if native.shape[0] > 0:
+        for i in range(n):
+            if not active[i]:
+                xy[i, 0] = xy[i, 1] = achieved[i] = np.nan
+        for k in range(order.shape[0]):
+            i = order[k]
+            x = native[2 * k] - offsets[i, 0]
+            y = native[2 * k + 1] - offsets[i, 1]
+            xy[i, 0] = x
+            xy[i, 1] = y
+            mr, mi = x - old_xy[i, 0], y - old_xy[i, 1]
+            achieved[i] = mr * heading[i, 0] - mi * (-heading[i, 1])
+    inv_range, range_units = geometry[0], geometry[1]
+    x0, y0, inv_cell, cols, disc_radius = (
+        geometry[2], geometry[3], geometry[4], int(geometry[5]), geometry[6]
+    )  # fmt: skip
     reach = 2.0 * disc_radius + range_units
     for i in range(n):
         if not active[i]:
@@ -206,15 +235,15 @@ def _cast_kernel(
         for j in range(n_rays):
             out[i, j] = np.inf
         cell = int((zx - x0) * inv_cell) + int((zy - y0) * inv_cell) * cols
-        for k in range(starts[cell], starts[cell] + counts[cell]):
+        for k in range(index[cell, 0], index[cell, 0] + index[cell, 1]):
             w = flat[k]
             dr, di = params[w, 0] - zx, params[w, 1] - zy  # A - z
             ar, ai = dr * c - di * (-s), dr * (-s) + di * c  # (A - z) conj(h)
             er = params[w, 2] * c - params[w, 3] * (-s)  # E conj(h)
             ei = params[w, 2] * (-s) + params[w, 3] * c
             for j in range(n_rays):
-                qr, qi = ray_origin[j, 0], ray_origin[j, 1]
-                ur, ui = ray_dir[j, 0], ray_dir[j, 1]
+                qr, qi = rays[j, 0], rays[j, 1]
+                ur, ui = rays[j, 2], rays[j, 3]
                 xr, xi = ar - qr, (-ai) - (-qi)  # conj(A - Q)
                 denom = ur * ei + (-ui) * er  # D x E
                 t = (xr * ei + xi * er) / denom
@@ -231,13 +260,13 @@ def _cast_kernel(
                     continue
                 cr, ci = dx * c - dy * (-s), dx * (-s) + dy * c  # its centre, our frame
                 for j in range(n_rays):
-                    fr, fi = cr - ray_origin[j, 0], ci - ray_origin[j, 1]
-                    b = ray_dir[j, 0] * fr - (-ray_dir[j, 1]) * fi  # F . D
+                    fr, fi = cr - rays[j, 0], ci - rays[j, 1]
+                    b = rays[j, 2] * fr - (-rays[j, 3]) * fi  # F . D
                     disc = b * b - (fr * fr + fi * fi) + r2
                     if disc >= 0.0 and b >= 0.0:
                         t = max(b - np.sqrt(disc), 0.0)
                         if t < out[i, j]:
                             out[i, j] = t
         for j in range(n_rays):
-            reading = (out[i, j] - rim[j]) * inv_range
+            reading = (out[i, j] - rays[j, 4]) * inv_range
             out[i, j] = min(max(reading, 0.0), 1.0)

@@ -124,6 +124,27 @@ def coarsen(fine_cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndar
         raise ValueError(
             f"a grid of side {coarse.side_units} does not nest in side {fine.side_units}"
         )
-    r = round(ratio)
-    rows, cols = np.divmod(np.asarray(fine_cells, dtype=np.int64), fine.cols)
-    return np.unique((rows // r) * coarse.cols + cols // r)
+    cells = np.ascontiguousarray(fine_cells, dtype=np.uint16)
+    if not cells.flags.writeable:  # the kernel takes writable arrays (it only reads)
+        cells = cells.copy()
+    return _coarsen()(cells, fine.cols, round(ratio), coarse.cols, coarse.n_cells)
+
+
+@kernel("i8[::1](u2[::1], i8, i8, i8, i8)")
+def _coarsen(fine_cells, fine_cols, ratio, coarse_cols, coarse_cells):
+    """Mark each fine cell's coarse cell, then list the marked ones in order."""
+    marked = np.zeros(coarse_cells, dtype=np.bool_)
+    count = 0
+    for c in fine_cells:
+        row, col = c // fine_cols, c % fine_cols
+        k = (row // ratio) * coarse_cols + col // ratio
+        if not marked[k]:
+            marked[k] = True
+            count += 1
+    out = np.empty(count, dtype=np.int64)
+    j = 0
+    for k in range(coarse_cells):
+        if marked[k]:
+            out[j] = k
+            j += 1
+    return out

@@ -92,8 +92,7 @@ class World:
         self._heading_vec = np.zeros((0, 2))
         self._trans = np.zeros(0)
         # compiled (or loaded) now, before the first tick
-        self._before, self._after = _before(), _after()
-        self._cast_kernel = self.walls.kernel
+        self._before, self._after = _before(), self.walls.kernel
         self._cast_args: tuple | None = None
 
     @classmethod
@@ -207,9 +206,10 @@ class World:
     def step(self, commands: np.ndarray) -> StepResult:
         """Apply `commands` (N, 2) = (translation units/step, rotation deg/step) to every robot.
 
-        Two compiled loops around pymunk's step (`_before`, `_after`) and the ray cast; the
-        arrays of the result are the step's own (a later step, reset or placement leaves them
-        as they are).
+        Two compiled loops around pymunk's step: `_before` (steps 1-2 and the velocities) and
+        the ray cast (`sensors`), which first takes pymunk's positions (step 4). The arrays of
+        the result are the step's own (a later step, reset or placement leaves them as they
+        are).
         """
         n = self.capacity
         phys = self.physics
@@ -227,9 +227,11 @@ class World:
         )  # fmt: skip
         native = phys.advance()
         xy, achieved, readings = np.empty((n, 2)), np.empty(n), np.empty((n, 8))
-        self._after(native, order, phys.offsets, self.xy, xy, vec, achieved, active)
+        self._after(
+            native, order, phys.offsets, self.xy, xy, vec, achieved, active,
+            *self._cast_constants, readings,
+        )  # fmt: skip
         self.xy, self.heading_rad = xy, heading
-        self._cast_kernel(xy, vec, *self._cast_constants, active, readings)
         return StepResult(readings, achieved, rot, xy, heading)
 
     @property
@@ -282,24 +284,6 @@ def _before(commands, limits, active, heading_in, heading, vec, rot, trans, velo
         i = order[k]
         velocity[2 * k] = vec[i, 0] * trans[i]
         velocity[2 * k + 1] = vec[i, 1] * trans[i]
-
-
-@kernel("void(f8[::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1])")
-def _after(native, order, offsets, old_xy, xy, vec, achieved, active):
-    """Step 4 of the update order: the new local positions (pymunk's less each robot's copy
-    offset) and the translation achieved, the displacement projected on the new heading
-    (``Re(moved conj(h))``); removed robots' rows are NaN."""
-    for i in range(xy.shape[0]):
-        if not active[i]:
-            xy[i, 0] = xy[i, 1] = achieved[i] = np.nan
-    for k in range(order.shape[0]):
-        i = order[k]
-        x = native[2 * k] - offsets[i, 0]
-        y = native[2 * k + 1] - offsets[i, 1]
-        xy[i, 0] = x
-        xy[i, 1] = y
-        mr, mi = x - old_xy[i, 0], y - old_xy[i, 1]
-        achieved[i] = mr * vec[i, 0] - mi * (-vec[i, 1])
 
 
 def start_layout(arena: Arena, radius_units: float, clearance_units: float = 1.0) -> np.ndarray:
