@@ -1,4 +1,4 @@
-"""``python -m experiments {bench,replicate,report,swarm}``: the command line."""
+"""``python -m experiments {bench,compile,replicate,report,secure,swarm}``: the command line."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 from analysis import report
 from benchmarks import bench
-from experiments import replicate
+from experiments import kernels, replicate
 from operations import launch, secure
 from swarm_protocol.errors import SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED
@@ -17,6 +17,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench.add_parser(sub)
+    kernels.add_parser(sub)
     replicate.add_parser(sub)
     report.add_parser(sub)
     launch.add_parser(sub)

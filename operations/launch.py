@@ -316,11 +316,16 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGINT, lambda s, f: stop_requested.update(flag=True))
     signal.signal(signal.SIGTERM, lambda s, f: stop_requested.update(flag=True))
     complete = False
+    # numba's disk cache filled once, beside the world's start, rather than by every agent
+    # at once on a fresh install (experiments/kernels.py)
+    kernels = Child("compile", [py, "-m", "experiments", "compile"], logs / "compile.log")
     try:
+        kernels.start()
         world.start()
         wait_ready(world, "READY", args.startup_timeout)
         observer.start()
         wait_ready(observer, "READY", args.startup_timeout)
+        wait_compiled(kernels, args.startup_timeout)
         for a in agents:
             a.start()
         complete = supervise(
@@ -345,7 +350,7 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     finally:
-        stop_all([*agents, observer, world])
+        stop_all([*agents, observer, world, kernels])
         signal.signal(signal.SIGINT, previous)
     state = "complete" if complete else "INCOMPLETE"
     print(f"run {state}: {out}", file=sys.stderr)
@@ -353,6 +358,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"  view:    rerun {out}/recording*.rrd", file=sys.stderr)
     print(out)
     return 0 if complete else 1
+
+
+def wait_compiled(kernels: Child, timeout_s: float) -> None:
+    """Wait for the kernels to be in numba's cache; if that fails, the agents compile them."""
+    try:
+        code = kernels.proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        code = None
+    if code != 0:
+        print(
+            f"warning: compiling the kernels ahead of the agents did not finish ({code}); "
+            f"each agent compiles its own. See {kernels.log}",
+            file=sys.stderr,
+        )
 
 
 def restart_or_fail(child: Child, args: argparse.Namespace, what: str) -> None:

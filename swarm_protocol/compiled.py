@@ -24,6 +24,13 @@ from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
+_REGISTERED: list[Callable[[], Callable]] = []
+
+
+def registered() -> tuple[Callable[[], Callable], ...]:
+    """Every kernel factory made so far (by the modules imported), in definition order."""
+    return tuple(_REGISTERED)
+
 
 def kernel(signature: str) -> Callable[[Callable], Callable[[], Callable]]:
     """``fn`` -> a function that returns ``fn`` compiled for `signature` (once per process)."""
@@ -41,6 +48,7 @@ def kernel(signature: str) -> Callable[[Callable], Callable[[], Callable]]:
                 return numba.njit(signature, **options)(fn)
 
         compiled.python = fn  # the plain function, for tests and for reading
+        _REGISTERED.append(compiled)
         return compiled
 
     return wrap

@@ -14,6 +14,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """numba's disk cache filled once, as the launcher does, before any test starts a robot
+    process: on a fresh clone every process would otherwise compile for ~10 s, and a test
+    timing a process's start would time the compiler."""
+    subprocess.run(
+        [sys.executable, "-m", "experiments", "compile"], cwd=ROOT, check=True, timeout=600
+    )
+
+
 def swarm_cmd(out, agents, *args):
     return [sys.executable, "-m", "experiments", "swarm", str(agents), "--out", str(out), *args]
 

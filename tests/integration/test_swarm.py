@@ -260,7 +260,7 @@ def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp
     cfg.write_text("[run]\nevaluations = 1000\nsteps = 50\n")
     common = [sys.executable, "-m", "--run-id", "wait", "--config", str(cfg)]
     world = Child("world", [*common[:2], "world_server", *common[2:], "--listen", endpoint,
-                            "--start-robots", "2", "--start-timeout", "2",
+                            "--start-robots", "2", "--start-timeout", "10",
                             "--snapshot-every", "0"], tmp_path / "world.log")  # fmt: skip
     agent = Child("agent", [*common[:2], "robot_agent", *common[2:], "--robot-id", "0",
                             "--fitness", "displacement", "--connect", endpoint],
@@ -272,7 +272,7 @@ def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp
         agent.start()
         wait_for(
             lambda: (
-                b"1 of 2 robots joined within 2 s: starting without the others"
+                b"1 of 2 robots joined within 10 s: starting without the others"
                 in world.log.read_bytes()
             ),
             60,
@@ -280,7 +280,7 @@ def test_a_world_waiting_for_robots_that_never_come_starts_after_its_timeout(tmp
         )
         log = world.log.read_bytes()
         assert log.index(b"agent agent-0 joined") < log.index(b"starting without the others")
-        assert time.monotonic() - started >= 2.0  # not before its timeout
+        assert time.monotonic() - started >= 10.0  # not before its timeout
         # and the clock runs with the lone robot: the world's status shows ticks going up
         ticks = StatusTicks(endpoint, "wait")
         try:
