@@ -58,8 +58,11 @@ class ObserverNode:
         robots: int,
         evaluations: int,
         pose_every: int = 10,
+        stall_warn_s: float = 60.0,
     ) -> None:
         self.keys, self.out = keys, Path(out)
+        self.stall_warn_s = stall_warn_s
+        self._last_row_at = self._stall_warned_at = time.monotonic()
         self.arena_spec, self.fitness = arena, fitness
         self.arena = load_arena(arena)
         self.metrics = metrics
@@ -159,6 +162,7 @@ class ObserverNode:
             if time.monotonic() - progressed > 1.0:
                 self._publish_progress()
                 progressed = time.monotonic()
+                self._warn_if_stalled(progressed)
             try:
                 kind, key, payload = self.events.get(timeout=0.5)
             except queue.Empty:
@@ -170,6 +174,44 @@ class ObserverNode:
             if time.monotonic() - flushed > 2.0:  # what a kill -9 can lose: 2 s of recording
                 self.recorder.flush()
                 flushed = time.monotonic()
+
+    def waiting_for(self) -> dict[int, str]:
+        """The robots with evaluations still to write -> what each last reported."""
+        waiting = {}
+        for rid in range(self.robots):
+            done = self._prefix.get(rid, 0)
+            if done >= self.evaluations:
+                continue
+            pending = self.pairs.pending(rid)
+            if done == 0 and not pending:
+                said = "nothing yet"
+            else:
+                said = f"evaluations 0-{done - 1} written" if done else "none written"
+                if pending:
+                    said += f" ({pending})"
+            waiting[rid] = said
+        return waiting
+
+    def _warn_if_stalled(self, now: float) -> None:
+        """No row for `stall_warn_s`: say so, once per such period, naming who is awaited."""
+        if self.stall_warn_s <= 0:
+            return
+        quiet = now - self._last_row_at
+        if quiet < self.stall_warn_s or now - self._stall_warned_at < self.stall_warn_s:
+            return
+        self._stall_warned_at = now
+        waiting = self.waiting_for()
+        shown = "; ".join(f"robot {r}: {said}" for r, said in list(waiting.items())[:8])
+        more = f"; and {len(waiting) - 8} more" if len(waiting) > 8 else ""
+        log.warning(
+            "no evaluation row for %.0f s (%d of %d written): waiting for %d robots: %s%s",
+            quiet,
+            len(self.written),
+            self.expected,
+            len(waiting),
+            shown,
+            more,
+        )
 
     def _handle(self, kind: str, key: str, payload: bytes) -> None:
         try:
@@ -203,6 +245,7 @@ class ObserverNode:
         row = evaluation_row(rep, tr, cells_visited=len(cells_metric), tick=tr.tick + 1)
         self._table(rid).append(row, tr.fine_cells, tr.fine_steps)
         self.written.add((rid, evaluation))
+        self._last_row_at = time.monotonic()
         self._advance_prefix(rid)
         self.recorder.log_evaluation(
             robot_id=rid,
@@ -274,6 +317,14 @@ def main(argv: list[str] | None = None) -> int:
         "--fitness", default=None, help="the robots' fitness (default: the config's [swarm] one)"
     )
     p.add_argument("--pose-every", type=int, default=10, help="ticks between logged poses")
+    p.add_argument(
+        "--stall-warn",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="warn when no evaluation row arrives for this long, naming the robots awaited "
+        "(default 60; 0: never)",
+    )
     args = p.parse_args(argv)
     znode.setup_logging(args.log_level, "observer")
     try:
@@ -300,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
             fitness,
             metrics,
             robots=args.robots,
+            stall_warn_s=args.stall_warn,
             evaluations=run.evaluations,
             pose_every=args.pose_every,
         )

@@ -256,6 +256,17 @@ class Pairs:
         self._traces[key] = trace
         return self._met(key)
 
+    def pending(self, robot_id: int) -> str:
+        """What of `robot_id` waits for its other half ("" if nothing): for a stall warning."""
+        said = []
+        reports = sorted(e for r, e in self._reports if r == robot_id)
+        traces = sorted(e for r, e in self._traces if r == robot_id)
+        if reports:
+            said.append(f"the agent's report of evaluation {reports[-1]} has no world trace")
+        if traces:
+            said.append(f"the world's trace of evaluation {traces[-1]} has no agent report")
+        return ", ".join(said)
+
     def _met(self, key: tuple[int, int]) -> tuple[Any, Any] | None:
         if key in self._reports and key in self._traces:
             return self._reports.pop(key), self._traces.pop(key)

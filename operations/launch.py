@@ -39,6 +39,7 @@ from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys, agent_plan
 from swarm_protocol.messages import ObserverProgress
+from world_server.arena import load_arena
 
 EXTRA_TABLES = ("swarm", "meta")
 # once every agent has finished (they wait --observer-wait for the observer's word first),
@@ -159,6 +160,7 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
         raise ConfigError(f"--own-shard-robots must be >= 1, got {args.own_shard_robots}")
     if swarm["fitness"] not in FITNESSES:
         raise ConfigError(f"unknown fitness {swarm['fitness']!r}")
+    load_arena(cfg.world.arena)  # a bad arena fails here, with its loader's message
     return cfg, swarm
 
 

@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -21,6 +22,8 @@ from typing import Literal
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_CONNECT_TIMEOUT_S = 60.0
+log = logging.getLogger(__name__)
 Role = Literal["router", "client"]
 
 
@@ -31,6 +34,8 @@ class SessionOptions:
     connect: tuple[str, ...] = ()
     config_file: Path | None = None
     lease_ms: int | None = None  # an agent announces a short lease so a freeze is seen fast
+    # a client retries until then: the order in which hosts start does not matter
+    connect_timeout_s: float = 0.0
     extra: dict[str, str] = field(default_factory=dict)  # raw json5 inserts, for tests
 
 
@@ -79,6 +84,15 @@ def add_arguments(parser: argparse.ArgumentParser, *, role: Role) -> None:
         metavar="FILE.json5",
         help="a zenoh config file (for several hosts, TLS, access control)",
     )
+    if role == "client":
+        g.add_argument(
+            "--connect-timeout",
+            type=float,
+            default=DEFAULT_CONNECT_TIMEOUT_S,
+            metavar="SECONDS",
+            help="keep trying to reach the router this long, logging each try "
+            f"(default {DEFAULT_CONNECT_TIMEOUT_S:.0f}; 0: one try)",
+        )
 
 
 def options_from_args(
@@ -86,7 +100,12 @@ def options_from_args(
 ) -> SessionOptions:
     listen = tuple(getattr(args, "listen", None) or ())
     connect = tuple(args.connect or ())
-    return SessionOptions(role, listen, connect, args.zenoh_config, lease_ms)
+    timeout = float(getattr(args, "connect_timeout", 0.0) or 0.0)
+    if timeout < 0:
+        raise ValueError(f"--connect-timeout must be >= 0, got {timeout}")
+    return SessionOptions(
+        role, listen, connect, args.zenoh_config, lease_ms, connect_timeout_s=timeout
+    )
 
 
 def build_config(opts: SessionOptions) -> zenoh.Config:
@@ -120,15 +139,41 @@ def build_config(opts: SessionOptions) -> zenoh.Config:
     return cfg
 
 
+def _where(opts: SessionOptions) -> str:
+    if opts.listen or opts.connect or opts.config_file is None:
+        verb = "on" if opts.role == "router" else "to"
+        return f"{verb} " + ", ".join(opts.listen or opts.connect or (DEFAULT_ENDPOINT,))
+    return f"with {opts.config_file}"
+
+
 def open_session(opts: SessionOptions) -> zenoh.Session:
-    """Open a session; a failure names the endpoints it tried."""
-    try:
-        return zenoh.open(build_config(opts))
-    except zenoh.ZError as exc:
-        if opts.listen or opts.connect or opts.config_file is None:
-            where = "on " + ", ".join(opts.listen or opts.connect or (DEFAULT_ENDPOINT,))
-        else:
-            where = f"with {opts.config_file}"
-        raise ConnectionError(
-            f"zenoh could not open a {opts.role} session {where}: {exc}"
-        ) from None
+    """Open a session; a failure names the endpoints it tried. A client whose router is not
+    there yet tries again every second until ``connect_timeout_s``, logging each try."""
+    config = build_config(opts)
+    deadline = time.monotonic() + opts.connect_timeout_s
+    tries = 0
+    while True:
+        tries += 1
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as exc:
+            left = deadline - time.monotonic()
+            if opts.role == "router" or left <= 0:
+                gave_up = (
+                    f" (gave up after {tries} tries in {opts.connect_timeout_s:.0f} s: is the "
+                    f"world server running there, and the port open?)"
+                    if tries > 1
+                    else ""
+                )
+                raise ConnectionError(
+                    f"zenoh could not open a {opts.role} session {_where(opts)}: {exc}{gave_up}"
+                ) from None
+            log.warning(
+                "no router reachable %s yet (try %d: %s); trying again for %.0f s more",
+                _where(opts),
+                tries,
+                str(exc).strip().splitlines()[0] if str(exc).strip() else "no answer",
+                left,
+            )
+            time.sleep(min(1.0, max(0.05, left)))
+            config = build_config(opts)  # a zenoh.Config is consumed by zenoh.open
