@@ -30,7 +30,8 @@ from world_server.trace import FINE_CELL_UNITS, coarsen
 
 SUMMARY_COLUMNS = ("selection", "fitness", "arena", "l", "cell", "mean", "std", "runs")
 PER_RUN_COLUMNS = ("selection", "fitness", "arena", "l", "cell", "run", "p")
-COMBINED_COLUMNS = ("arena", "fitness", "robot_id", *COLUMNS)
+# the fitness function's name is `fitness_name`: `fitness` is each row's fitness value
+COMBINED_COLUMNS = ("arena", "fitness_name", "robot_id", *COLUMNS)
 
 
 @dataclass(frozen=True, order=True)
@@ -170,7 +171,8 @@ def write_summary(
 
 def write_combined(root: Path, jobs: Iterable[Job]) -> None:
     """Every run's rows in one table, ``<root>/evaluations.csv``: the run directories' rows
-    (they are the results; this is their concatenation) with arena, fitness and robot id."""
+    (they are the results; this is their concatenation) with the arena, the fitness
+    function's name (`fitness_name`; `fitness` stays the row's value) and the robot id."""
     path = Path(root) / "evaluations.csv"
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as out:
@@ -180,6 +182,6 @@ def write_combined(root: Path, jobs: Iterable[Job]) -> None:
                 for row in csv.DictReader(fh):
                     if row.get("tick") in (None, ""):
                         continue  # a torn last line
-                    row.update(arena=job.arena, fitness=job.fitness, robot_id=job.run)
+                    row.update(arena=job.arena, fitness_name=job.fitness, robot_id=job.run)
                     out.write(format_row(row, COMBINED_COLUMNS))
     tmp.replace(path)

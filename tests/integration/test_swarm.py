@@ -94,9 +94,12 @@ def test_the_report_reads_a_swarm_run_directory(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(out / "evaluations.csv") as fh:  # every robot's rows, in one table
         combined = list(csv.DictReader(fh))
-    assert [(r["arena"], r["fitness"], r["robot_id"]) for r in combined[:1]] == [
+    assert [(r["arena"], r["fitness_name"], r["robot_id"]) for r in combined[:1]] == [
         ("hard", "novelty", "0")
     ] and len(combined) == 6
+    own = rows(out)  # the per-robot files: the combined table keeps their fitness values
+    assert [r["fitness"] for r in combined] == [r["fitness"] for r in own]
+    assert all(float(r["fitness"]) >= 0 for r in combined)
     report = subprocess.run(
         [sys.executable, "-m", "experiments", "report", str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -217,14 +220,18 @@ def test_a_frozen_agent_is_left_out_then_taken_back_and_nothing_is_lost(launched
     world leaves it out of the barrier, its probe's answer brings it back."""
     start, out = launched
     own = ["--own-shard-robots", "1"] if mode == "isolated" else []
+    # 10 evaluations: the freeze, after the first, comes thousands of ticks before the end,
+    # however loaded the machine (with 4, a slow poll once froze an agent already done)
+    evaluations = 10
     proc = start(
-        3, "--evaluations", "4", "--steps", "300", "--mode", mode, "--act-timeout", "0.25", *own
-    )
+        3, "--evaluations", str(evaluations), "--steps", "300", "--mode", mode,
+        "--act-timeout", "0.25", *own,
+    )  # fmt: skip
     world = _freeze_agent_1_and_finish(proc, out)
     assert "agent agent-1 missed tick" in world
     assert "agent agent-1 is back in the barrier" in world
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
-    assert got == [(r, e) for r in range(3) for e in range(4)]
+    assert got == [(r, e) for r in range(3) for e in range(evaluations)]
 
 
 class StatusTicks:
