@@ -32,12 +32,13 @@ from observer.results import Pairs, RunTable, evaluation_row
 from observer.summary import Job, discover_jobs, write_summary
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import RunConfig, load_sections, load_toml
+from swarm_protocol.config import RunConfig, load_toml, sections
 from swarm_protocol.drops import Drops
-from swarm_protocol.errors import ConfigError, MessageError, SwarmError
+from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import EvalReport, ObserverProgress, TraceMessage
+from swarm_protocol.served import agree, setting
 from world_server.arena import load_arena
 from world_server.trace import FINE_CELL_UNITS, coarsen
 from world_server.world import WorldConfig
@@ -311,7 +312,13 @@ class ObserverNode:
 def main(argv: list[str] | None = None) -> int:
     p = znode.node_parser("python -m observer", __doc__, role="client")
     p.add_argument("--out", type=Path, required=True, help="the run directory")
-    p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="the run's config.toml, checked against the one the world serves (default: the "
+        "world's)",
+    )
     p.add_argument("--robots", type=int, required=True, help="robots expected")
     p.add_argument(
         "--fitness", default=None, help="the robots' fitness (default: the config's [swarm] one)"
@@ -327,19 +334,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     znode.setup_logging(args.log_level, "observer")
+    session = None
     try:
-        parts = load_sections(
-            args.config, {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig}
-        )
-        run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
-        swarm = (load_toml(args.config) if args.config else {}).get("swarm", {})
-        fitness = args.fitness or swarm.get("fitness")
-        if not isinstance(fitness, str):
-            raise ConfigError("which fitness? give --fitness or a config with [swarm] fitness")
+        mine = load_toml(args.config) if args.config else None
         args.out.mkdir(parents=True, exist_ok=True)
         session = znode.open_session(znode.options_from_args(args, role="client"))
+        world_config = znode.fetch_config(session, Keys(args.run_id), args.connect_timeout)
+        tables = agree(mine, world_config, source=str(args.config))
+        parts = sections(
+            tables,
+            f"the world's config {world_config.sha256[:12]}",
+            {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig},
+        )
+        run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
+        fitness = setting(tables, "swarm", "fitness", args.fitness, option="--fitness")
     except (SwarmError, ValueError, OSError, ConnectionError) as exc:
         print(f"observer: {exc}", file=sys.stderr)
+        if session is not None:
+            session.close()
         return 2
     node = None
     try:

@@ -37,7 +37,7 @@ from swarm_protocol import node as znode
 from swarm_protocol.errors import ConfigError, MessageError
 from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.grants import Grants
-from swarm_protocol.keys import Keys, agent_plan
+from swarm_protocol.keys import Keys, agent_plan, check_id
 from swarm_protocol.messages import ObserverProgress
 from world_server.arena import load_arena
 
@@ -54,7 +54,45 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("agents", type=int, help="N, the number of agent processes")
+    p.add_argument(
+        "agents",
+        type=int,
+        nargs="?",
+        default=None,
+        help="N, the number of agent processes (roles all and world)",
+    )
+    p.add_argument(
+        "--role",
+        choices=("all", "world", "agents"),
+        default="all",
+        help="all: the whole swarm on this host (default); world: the world server and the "
+        "observer of a run over several hosts; agents: agents for --robot-ids of such a run",
+    )
+    p.add_argument(
+        "--robot-ids",
+        default=None,
+        metavar="IDS",
+        help="role agents: the robots this host runs, e.g. 0-3 or 0,1,6-7",
+    )
+    p.add_argument(
+        "--connect",
+        default=None,
+        metavar="ENDPOINT",
+        help="role agents: the world's endpoint, e.g. tcp/192.168.1.10:7447",
+    )
+    p.add_argument(
+        "--run-id",
+        default=None,
+        help="role agents: the run's id, as the world role prints it (role world: default "
+        "the name of --out)",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="role agents: how long an agent keeps trying to reach the world (default 60)",
+    )
     p.add_argument("--arena", default=None, help="hard (default), medium or an arena file")
     p.add_argument("--fitness", default=None, choices=sorted(FITNESSES), help="default curiosity")
     p.add_argument("--mode", choices=("shared", "isolated"), default=None, help="default shared")
@@ -160,6 +198,8 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
         raise ConfigError(f"--own-shard-robots must be >= 1, got {args.own_shard_robots}")
     if swarm["fitness"] not in FITNESSES:
         raise ConfigError(f"unknown fitness {swarm['fitness']!r}")
+    # what the world must send (novelty needs positions): in the config it serves
+    swarm["send_position"] = FITNESSES[swarm["fitness"]][0].uses_position
     load_arena(cfg.world.arena)  # a bad arena fails here, with its loader's message
     return cfg, swarm
 
@@ -208,6 +248,16 @@ def check_secure(secure: Path, plan: dict[str, tuple[int, ...]]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.role == "agents":
+        from operations.roles import run_agents
+
+        return run_agents(args)
+    if args.agents is None:
+        raise ConfigError(f"--role {args.role} needs N, the number of agent processes")
+    for option in ("robot_ids", "connect"):
+        if getattr(args, option) is not None:
+            flag = "--" + option.replace("_", "-")
+            raise ConfigError(f"{flag} is for --role agents; the world role uses --listen")
     cfg, swarm = resolve(args)
     k, n = swarm["robots_per_agent"], swarm["agents"]
     plan = agent_plan(n, k)
@@ -215,9 +265,13 @@ def run(args: argparse.Namespace) -> int:
     endpoint = check_secure(secure, plan) if secure is not None else None
     out = args.out or Path("runs") / time.strftime("swarm-%Y%m%d-%H%M%S")
     resumed = prepare(out, cfg, swarm, args.force)
-    run_id = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in out.name)[:64]
+    run_id = (
+        args.run_id or "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in out.name)[:64]
+    )
+    check_id(run_id, "run id")
     if endpoint is None:
         endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+    hosted = args.role == "all"  # the world role leaves the agents to other hosts
 
     def zenoh_args(user: str, role: str) -> list[str]:
         """How a child reaches the router: its secured config, or the loopback endpoint."""
@@ -298,6 +352,7 @@ def run(args: argparse.Namespace) -> int:
             logs / f"{agent_id}.log",
         )
         for agent_id, robots in plan.items()
+        if hosted
     ]
     children = [world, observer, *agents]
 
@@ -322,11 +377,14 @@ def run(args: argparse.Namespace) -> int:
     # at once on a fresh install (experiments/kernels.py)
     kernels = Child("compile", [py, "-m", "experiments", "compile"], logs / "compile.log")
     try:
-        kernels.start()
+        if hosted:
+            kernels.start()
         world.start()
         wait_ready(world, "READY", args.startup_timeout)
         observer.start()
         wait_ready(observer, "READY", args.startup_timeout)
+        if not hosted:
+            print(agents_command(endpoint, run_id, n * k, k, secure), file=sys.stderr)
         wait_compiled(kernels, args.startup_timeout)
         for a in agents:
             a.start()
@@ -352,7 +410,7 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     finally:
-        stop_all([*agents, observer, world, kernels])
+        stop_all([*agents, observer, world, *([kernels] if hosted else [])])
         signal.signal(signal.SIGINT, previous)
     state = "complete" if complete else "INCOMPLETE"
     print(f"run {state}: {out}", file=sys.stderr)
@@ -362,8 +420,27 @@ def run(args: argparse.Namespace) -> int:
     return 0 if complete else 1
 
 
+def agents_command(endpoint: str, run_id: str, robots: int, k: int, secure: Path | None) -> str:
+    """What the world role tells the operator to run on the agents' hosts."""
+    host = endpoint
+    note = ""
+    if "0.0.0.0" in endpoint or "[::]" in endpoint:
+        note = " (with this host's address in place of the wildcard)"
+    last = f"-{robots - 1}" if robots > 1 else ""
+    line = (
+        f"agents connect to {host}{note}, run id {run_id}: on each agents' host run\n"
+        f"  deploy/launch_swarm.sh --role agents --connect {host} --run-id {run_id} "
+        f"--robot-ids 0{last}{f' --robots-per-agent {k}' if k > 1 else ''}"
+    )
+    if secure is not None:
+        line += " --secure DIR (that host's files from experiments secure)"
+    return line + "\n  (split --robot-ids between hosts as you like)"
+
+
 def wait_compiled(kernels: Child, timeout_s: float) -> None:
     """Wait for the kernels to be in numba's cache; if that fails, the agents compile them."""
+    if kernels.proc is None:
+        return
     try:
         code = kernels.proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -451,12 +528,12 @@ def supervise(
             if status is not None and not all_joined and len(status.robot_ids) >= robots:
                 all_joined = True
                 print(f"all {robots} robots joined at tick {status.tick}", file=sys.stderr)
-            if not all_joined and time.monotonic() > joined_by:
+            if agents and not all_joined and time.monotonic() > joined_by:
                 raise RuntimeError(
                     f"only {0 if status is None else len(status.robot_ids)} of "
                     f"{robots} robots joined within {args.startup_timeout} s"
                 )
-            if all(a.finished for a in agents) and observer.alive:
+            if agents and all(a.finished for a in agents) and observer.alive:
                 # the agents gave up waiting for the observer: rows are missing for good
                 agents_done_at = agents_done_at or time.monotonic()
                 if time.monotonic() - agents_done_at > OBSERVER_GRACE_S:

@@ -128,6 +128,16 @@ def agent_rules(agent_id: str, robots: tuple[int, ...]) -> list[dict]:
             [f"swarm/*/agent/{a}/sense", "swarm/*/robot/*/sms", "swarm/*/observer/progress"],
         ),
         rule(f"{a}-receive-token", ["liveliness_token"], ["egress"], ["swarm/*/alive/observer"]),
+        *config_rules(a),
+    ]
+
+
+def config_rules(who: str) -> list[dict]:
+    """Ask the world for the run's config (``world/config``), and hear its answer."""
+    key = ["swarm/*/world/config"]
+    return [
+        rule(f"{who}-config-query", ["query"], ["ingress"], key),
+        rule(f"{who}-config-reply", ["reply", "declare_queryable"], ["egress"], key),
     ]
 
 
@@ -149,6 +159,7 @@ def access_control(plan: dict[str, tuple[int, ...]]) -> dict:
             ["egress"],
             ["swarm/*/observer/progress"],
         ),
+        *config_rules("observer"),
     ]
     subjects = [
         {"id": "world", "usernames": ["world"]},
@@ -165,6 +176,8 @@ def access_control(plan: dict[str, tuple[int, ...]]) -> dict:
                 "observer-token",
                 "observer-progress",
                 "observer-progress-interest",
+                "observer-config-query",
+                "observer-config-reply",
             ],
             "subjects": ["observer"],
         },

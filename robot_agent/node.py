@@ -38,14 +38,15 @@ from robot_agent.fitness.discovery import DiscoveryFitness
 from robot_agent.sms_table import SmsTable
 from swarm_protocol import codec
 from swarm_protocol import node as znode
-from swarm_protocol.config import DEFAULT_ARENA, RunConfig, load_sections, load_toml
+from swarm_protocol.config import DEFAULT_ARENA, RunConfig, load_toml, sections
 from swarm_protocol.drops import Drops
-from swarm_protocol.errors import MessageError, SwarmError
+from swarm_protocol.errors import ConfigError, MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED, Checkpoints, run_directory
 from swarm_protocol.keys import Keys, agent_id_of, check_id
 from swarm_protocol.messages import Act, EvalReport, Sense, SmsShare
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
+from swarm_protocol.served import agree, setting
 
 log = logging.getLogger("robot_agent")
 LEASE_MS = 1000
@@ -351,8 +352,19 @@ def main(argv: list[str] | None = None) -> int:
     p = znode.node_parser("python -m robot_agent", __doc__, role="client")
     p.add_argument("--robot-id", type=int, required=True, help="the first robot hosted")
     p.add_argument("--robots", type=int, default=1, help="K robots: robot-id .. robot-id+K-1")
-    p.add_argument("--fitness", required=True, choices=sorted(FITNESSES))
-    p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
+    p.add_argument(
+        "--fitness",
+        default=None,
+        choices=sorted(FITNESSES),
+        help="default: the [swarm] fitness of the config the world serves",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="the run's config.toml, checked against the one the world serves (default: the "
+        "world's)",
+    )
     p.add_argument(
         "--checkpoint-dir",
         type=Path,
@@ -368,9 +380,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--agent-id", default=None, help="default: agent-<robot-id>")
     args = p.parse_args(argv)
     znode.setup_logging(args.log_level, f"agent-{args.robot_id}")
+    session = None
     try:
-        parts = load_sections(
-            args.config,
+        if args.robots < 1 or args.robot_id < 0:
+            raise ValueError("--robots must be >= 1 and --robot-id >= 0")
+        ids = list(range(args.robot_id, args.robot_id + args.robots))
+        agent_id = check_id(args.agent_id or agent_id_of(args.robot_id), "agent id")
+        keys = Keys(args.run_id)
+        mine = load_toml(args.config) if args.config else None
+        session = znode.open_session(
+            znode.options_from_args(args, role="client", lease_ms=LEASE_MS)
+        )
+        world_config = znode.fetch_config(session, keys, args.connect_timeout)
+        tables = agree(mine, world_config, source=str(args.config))
+        parts = sections(
+            tables,
+            f"the world's config {world_config.sha256[:12]}",
             {
                 "run": RunConfig,
                 "robot": RobotConfig,
@@ -383,25 +408,21 @@ def main(argv: list[str] | None = None) -> int:
         cfg = AgentConfig(
             run.evaluations, run.steps, parts["controller"], parts["evolution"], parts["fitness"]
         )
-        if args.robots < 1 or args.robot_id < 0:
-            raise ValueError("--robots must be >= 1 and --robot-id >= 0")
-        ids = list(range(args.robot_id, args.robot_id + args.robots))
-        agent_id = check_id(args.agent_id or agent_id_of(args.robot_id), "agent id")
-        arena = (load_toml(args.config) if args.config else {}).get("world", {})
-        arena = arena.get("arena", DEFAULT_ARENA)
+        fitness = setting(tables, "swarm", "fitness", args.fitness, option="--fitness")
+        if fitness not in FITNESSES:
+            raise ConfigError(f"which fitness? {fitness!r} is not one of {sorted(FITNESSES)}")
+        arena = tables.get("world", {}).get("arena", DEFAULT_ARENA)
         agent = AgentBatch(
             ids,
-            [args.fitness] * len(ids),
+            [fitness] * len(ids),
             [robot_seed(run.seed, r) for r in ids],
             config=cfg,
             robot=robot,
         )
-        keys = Keys(args.run_id)
-        session = znode.open_session(
-            znode.options_from_args(args, role="client", lease_ms=LEASE_MS)
-        )
     except (SwarmError, ValueError, ConnectionError) as exc:
         print(f"robot_agent: {exc}", file=sys.stderr)
+        if session is not None:
+            session.close()
         return 2
     try:
         node = AgentNode(

@@ -157,6 +157,8 @@ def encode(msg: object) -> bytes:
         }
     elif isinstance(msg, _m.ObserverProgress):
         d = {"k": "progress", "rows": {int(r): int(n) for r, n in msg.rows.items()}}
+    elif isinstance(msg, _m.ServedConfig):
+        d = {"k": "config", "tables": msg.tables, "sha256": msg.sha256}
     else:
         raise TypeError(f"not a message: {type(msg).__name__}")
     d["v"] = PROTOCOL_VERSION
@@ -423,6 +425,15 @@ def _progress(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.Ob
     return _m.ObserverProgress(dict(rows))
 
 
+def _config(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.ServedConfig:
+    tables, sha = d["tables"], d["sha256"]
+    if not isinstance(tables, dict) or not all(isinstance(k, str) for k in tables):
+        raise MessageError("bad-field", "config: tables must map names to tables")
+    if not isinstance(sha, str) or _m.config_hash(tables) != sha:
+        raise MessageError("bad-field", "config: its hash does not match its tables")
+    return _m.ServedConfig(tables, sha)
+
+
 _DECODERS = {
     "sense": _sense,
     "act": _act,
@@ -432,4 +443,5 @@ _DECODERS = {
     "snapshot": _snapshot,
     "status": _status,
     "progress": _progress,
+    "config": _config,
 }

@@ -79,7 +79,11 @@ def load_sections(path: str | Path | None, schemas: Mapping[str, type]) -> dict[
     A node reads only its own tables; the launcher that wrote the file validated the rest.
     """
     data = {} if path is None else load_toml(path)
-    where = str(path) if path is not None else "defaults"
+    return sections(data, str(path) if path is not None else "defaults", schemas)
+
+
+def sections(data: Mapping[str, Any], where: str, schemas: Mapping[str, type]) -> dict[str, Any]:
+    """The tables `schemas` names, built from a config's `data` (read from `where`)."""
     return {
         name: build(cls, data.get(name), where=where, table=(name,))
         for name, cls in schemas.items()

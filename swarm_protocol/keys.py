@@ -12,6 +12,7 @@ key                                         from -> to          payload
 ``robot/<robot_id>/sms``                    agent -> agents     `SmsShare` (discovery, swarm)
 ``world/status``                            world -> all        `WorldStatus` (every second)
 ``world/snapshot``                          world -> observer   `WorldSnapshot` (decimated)
+``world/config``                            world (queryable)   `ServedConfig`: the run's config
 ``alive/world``                             world (liveliness)
 ``alive/agent/<agent_id>/<robot ids>``      agent (liveliness)  robot ids joined by ``,``
 ``observer/progress``                       observer -> agents  `ObserverProgress` (per second)
@@ -110,6 +111,10 @@ class Keys:
     @property
     def status(self) -> str:
         return f"{self.root}/world/status"
+
+    @property
+    def world_config(self) -> str:
+        return f"{self.root}/world/config"
 
     @property
     def snapshot(self) -> str:

@@ -30,6 +30,8 @@ Per tick, for the K robots one agent process hosts (in ``robot_ids`` order):
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -143,4 +145,21 @@ class ObserverProgress:
     reports are safe."""
 
     rows: dict[int, int]
+    version: int = PROTOCOL_VERSION
+
+
+def config_hash(tables: dict) -> str:
+    """SHA-256 of the canonical JSON (keys sorted) of a config's tables: the same tables give
+    the same hash on every host, whatever their file's layout or comments."""
+    text = json.dumps(tables, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class ServedConfig:
+    """world -> any node, the answer to a query on ``world/config``: the tables of the run's
+    config.toml as the world runs it, and their `config_hash`."""
+
+    tables: dict
+    sha256: str
     version: int = PROTOCOL_VERSION

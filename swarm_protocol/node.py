@@ -17,9 +17,15 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import zenoh
+
+from swarm_protocol import codec
+from swarm_protocol.errors import ConfigError, MessageError
+from swarm_protocol.keys import Keys
+from swarm_protocol.messages import ServedConfig
+from swarm_protocol.served import served
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_S = 60.0
@@ -177,3 +183,50 @@ def open_session(opts: SessionOptions) -> zenoh.Session:
             )
             time.sleep(min(1.0, max(0.05, left)))
             config = build_config(opts)  # a zenoh.Config is consumed by zenoh.open
+
+
+# -- the run's config, served by the world (swarm_protocol.served) ---------------------------
+def serve_config(session: zenoh.Session, keys: Keys, tables: dict[str, Any]):
+    """The world's side: a queryable that answers with `tables` (keep it: undeclare at exit)."""
+    payload = codec.encode(served(tables))
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply(keys.world_config, payload)
+
+    return session.declare_queryable(keys.world_config, answer)
+
+
+def fetch_config(
+    session: zenoh.Session, keys: Keys, timeout_s: float, *, where: str = ""
+) -> ServedConfig:
+    """The world's config, asked every second until `timeout_s`; a `ConfigError` saying why
+    if no world of this run answers by then."""
+    deadline = time.monotonic() + timeout_s
+    tries = 0
+    while True:
+        tries += 1
+        for reply in session.get(keys.world_config, timeout=2.0):
+            if reply.ok is None:
+                continue
+            try:
+                msg = codec.decode(reply.ok.payload.to_bytes(), "config")
+            except MessageError as err:
+                log.warning("dropped the world's config answer: %s", err)
+                continue
+            log.info("the world's config %s", msg.sha256[:12])
+            return msg
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise ConfigError(
+                f"no world of run {keys.run_id!r} answered {keys.world_config}{where} after "
+                f"{tries} tries in {timeout_s:.0f} s: is its world server running, with this "
+                f"--run-id?"
+            )
+        log.warning(
+            "no world of run %r answers %s yet (try %d); asking again for %.0f s more",
+            keys.run_id,
+            keys.world_config,
+            tries,
+            left,
+        )
+        time.sleep(min(1.0, max(0.05, left)))

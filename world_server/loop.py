@@ -97,9 +97,16 @@ class WorldLoop:
 
     # -- robots ------------------------------------------------------------------------------
     def add(self, robot_ids: tuple[int, ...] | list[int]) -> np.ndarray:
-        """Put robots at their start poses; returns their slots."""
+        """Put robots at their start poses; returns their slots. In a shared arena a robot's
+        slot is its id (robots touch each other: pymunk's order of bodies must not depend on
+        the order agents joined or rejoined in); an isolated robot takes any free slot."""
+        shared = self.world.mode == "shared"
         slots = np.array(
-            [self.world.add_robot(start_slot=int(r)) for r in robot_ids], dtype=np.int64
+            [
+                self.world.add_robot(start_slot=int(r), index=int(r) if shared else None)
+                for r in robot_ids
+            ],
+            dtype=np.int64,
         )
         self._grow()
         for i in slots:

@@ -27,7 +27,7 @@ from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.drops import Drops
-from swarm_protocol.errors import MessageError, SwarmError
+from swarm_protocol.errors import ConfigError, MessageError, SwarmError
 from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
@@ -36,6 +36,7 @@ from swarm_protocol.messages import (
     TraceMessage,
     WorldSnapshot,
     WorldStatus,
+    config_hash,
 )
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
@@ -295,13 +296,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, default=None, help="the run's config.toml")
     p.add_argument("--arena", default=None, help="override [world] arena")
     p.add_argument("--mode", choices=("isolated", "shared"), default=None)
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default=None,
+        help="default: the config's [swarm] clock, else lockstep",
+    )
     p.add_argument("--rate", type=float, default=50.0, help="realtime ticks per second")
     p.add_argument("--act-timeout", type=float, default=1.0, help="lockstep wait, seconds")
     p.add_argument(
         "--send-position",
         action="store_true",
-        help="send each robot its position (the novelty fitness needs it)",
+        help="send each robot its position (the novelty fitness needs it; default: the "
+        "config's [swarm] send_position)",
     )
     p.add_argument("--snapshot-every", type=int, default=10, help="ticks between snapshots")
     p.add_argument(
@@ -336,10 +343,26 @@ def main(argv: list[str] | None = None) -> int:
             args.config, {"world": WorldConfig, "robot": RobotConfig, "run": RunConfig}
         )
         world_cfg, robot, run = cfg["world"], cfg["robot"], cfg["run"]
+        tables = load_toml(args.config) if args.config else {}
         # the goal radius is a [metrics] number (the observer's table, validated by the
         # launcher); the world needs it to say whether a trace reached the goal
-        raw_metrics = (load_toml(args.config) if args.config else {}).get("metrics", {})
-        goal_radius = float(raw_metrics.get("goal_radius_units", 20.0))
+        goal_radius = float(tables.get("metrics", {}).get("goal_radius_units", 20.0))
+        swarm = tables.get("swarm", {})
+        clock = args.clock or swarm.get("clock", "lockstep")
+        if clock not in ("lockstep", "realtime"):
+            raise ConfigError(f"{args.config} [swarm] clock: {clock!r} is not lockstep/realtime")
+        send_position = args.send_position or bool(swarm.get("send_position", False))
+        # what the world serves to the other nodes: its file, with the command line's
+        # overrides (a file given as is to another node then agrees with it)
+        tables = {**tables, "world": {**tables.get("world", {})}, "swarm": {**swarm}}
+        for key in ("arena", "mode"):
+            if getattr(args, key):
+                tables["world"][key] = getattr(args, key)
+        if args.clock:
+            tables["swarm"]["clock"] = clock
+        if args.send_position:
+            tables["swarm"]["send_position"] = True
+        tables = {name: table for name, table in tables.items() if table}
         if args.arena or args.mode:
             world_cfg = WorldConfig(
                 args.arena or world_cfg.arena,
@@ -361,10 +384,10 @@ def main(argv: list[str] | None = None) -> int:
             keys,
             world,
             run,
-            clock=args.clock,
+            clock=clock,
             rate_hz=args.rate,
             act_timeout_s=args.act_timeout,
-            send_position=args.send_position,
+            send_position=send_position,
             snapshot_every=args.snapshot_every,
             goal_radius_units=goal_radius,
             start_robots=args.start_robots,
@@ -378,8 +401,11 @@ def main(argv: list[str] | None = None) -> int:
 
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGTERM, stop)
-        print(f"READY world {world.arena.name} {world.mode} {args.clock}", flush=True)
+        config_queryable = znode.serve_config(session, keys, tables)
+        log.info("serving the run's config %s on %s", config_hash(tables)[:12], keys.world_config)
+        print(f"READY world {world.arena.name} {world.mode} {clock}", flush=True)
         node.serve()
+        config_queryable.undeclare()
         return 0
     finally:
         if node is not None:

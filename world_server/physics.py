@@ -137,15 +137,20 @@ class Physics:
         except ValueError:
             return len(self._bodies)
 
-    def add_robot(self, xy: tuple[float, float]) -> int:
-        """Add a robot at local position `xy`; returns its index (a freed index is reused)."""
-        try:
-            idx = self._bodies.index(None)
-        except ValueError:
-            idx = len(self._bodies)
-            self._bodies.append(None)
-            self._copy_of.append(-1)
-            self._offsets = np.vstack([self._offsets, np.zeros((1, 2))])
+    def add_robot(self, xy: tuple[float, float], *, index: int | None = None) -> int:
+        """Add a robot at local position `xy`; returns its index: `index` if given (it must
+        be free), else the first freed one, else a new one."""
+        if index is None:
+            idx = self.next_index()
+        elif index < len(self._bodies) and self._bodies[index] is not None:
+            raise ValueError(f"robot index {index} is taken")
+        else:
+            idx = index
+        if idx >= len(self._bodies):
+            grow = idx + 1 - len(self._bodies)
+            self._bodies += [None] * grow
+            self._copy_of += [-1] * grow
+            self._offsets = np.vstack([self._offsets, np.zeros((grow, 2))])
         copy = 0 if self.mode == "shared" else self._free_copy()
         self._copy_of[idx] = copy
         self._offsets[idx] = self._copy_offset(copy)

@@ -136,15 +136,18 @@ class World:
             )
         return self._start_xy[slot], self._start_heading
 
-    def add_robot(self, *, start_slot: int | None = None) -> int:
-        """Add a robot at its start pose; returns its index. In a shared arena `start_slot`
-        picks its start position (by default its index), so a networked robot can keep the
-        same start whatever the order robots join in."""
-        idx = self.physics.next_index()
+    def add_robot(self, *, start_slot: int | None = None, index: int | None = None) -> int:
+        """Add a robot at its start pose; returns its index (`index` if given: it must be
+        free). In a shared arena `start_slot` picks its start position (by default its
+        index), so a networked robot can keep the same start whatever the order robots join
+        in."""
+        idx = self.physics.next_index() if index is None else index
+        if index is not None and index < len(self.xy) and not np.isnan(self.xy[index, 0]):
+            raise ValueError(f"robot index {index} is taken")
         if start_slot is not None:
             self._start_slot[idx] = start_slot
         xy, heading = self.start_pose(idx)
-        got = self.physics.add_robot(tuple(xy))
+        got = self.physics.add_robot(tuple(xy), index=idx)
         assert got == idx
         if idx >= len(self.xy):
             self.xy = np.vstack([self.xy, np.full((idx + 1 - len(self.xy), 2), np.nan)])

@@ -34,3 +34,37 @@ def test_a_missing_secure_directory_is_refused_saying_how_to_make_one(tmp_path, 
     err = capsys.readouterr().err
     assert code == 2 and "no world.json5" in err and "experiments secure" in err
     assert not (tmp_path / "r").exists()
+
+
+def test_robot_id_specs_and_the_agents_of_a_host():
+    import pytest
+
+    from operations.roles import host_plan, parse_robot_ids
+    from swarm_protocol.errors import ConfigError
+    from swarm_protocol.keys import agent_plan
+
+    assert parse_robot_ids("0-3") == [0, 1, 2, 3]
+    assert parse_robot_ids("6-7,0,1") == [0, 1, 6, 7]
+    for bad in ("3-1", "a", "1-", ""):
+        with pytest.raises(ConfigError, match="--robot-ids"):
+            parse_robot_ids(bad)
+    # a host's agents are named and grouped as a one-host run's (and a secured deployment's)
+    assert host_plan(parse_robot_ids("4-7"), 2) == {"agent-4": (4, 5), "agent-6": (6, 7)}
+    assert host_plan(list(range(8)), 4) == agent_plan(2, 4)
+    with pytest.raises(ConfigError, match="not 2 consecutive robots"):
+        host_plan([0, 2], 2)
+
+
+def test_each_role_refuses_the_options_of_the_other(tmp_path, capsys):
+    out = str(tmp_path / "r")
+    assert main(["swarm", "--role", "world", "--out", out]) == 2
+    assert "needs N" in capsys.readouterr().err
+    assert main(["swarm", "2", "--role", "world", "--robot-ids", "0-1", "--out", out]) == 2
+    assert "--robot-ids is for --role agents" in capsys.readouterr().err
+    assert main(["swarm", "--role", "agents", "--robot-ids", "0-1", "--out", out]) == 2
+    assert "needs --run-id" in capsys.readouterr().err
+    args = ["swarm", "--role", "agents", "--robot-ids", "0-1", "--run-id", "x", "--out", out]
+    assert main(args) == 2 and "needs --connect" in capsys.readouterr().err
+    assert main(["swarm", "2", *args[1:]]) == 2
+    assert "takes no N" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

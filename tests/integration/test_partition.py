@@ -8,7 +8,7 @@ import uuid
 import pytest
 
 from operations.processes import Child, stop_all
-from tests.integration.conftest import rows, wait_for
+from tests.integration.conftest import ROOT, rows, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.root]  # network namespaces
 
@@ -88,3 +88,47 @@ def test_agents_rejoin_after_a_five_second_partition_without_restarting(tmp_path
         assert "left" in world_log and world_log.count("joined") >= 4  # they came back
     finally:
         stop_all(list(procs.values()))
+
+
+def test_two_hosts_as_the_readme_says_agents_first_then_a_five_second_cut(tmp_path, two_hosts):
+    """README "Several hosts", literally: deploy/launch_swarm.sh --role agents on host b
+    (started first: it waits for the world), --role world on host a; a 5 s cut mid-run."""
+    launch = str(ROOT / "deploy" / "launch_swarm.sh")
+    endpoint = f"tcp/{two_hosts['world_ip']}:7447"
+    world_out, agents_out = tmp_path / "two-hosts", tmp_path / "agents"
+    agents = Child(
+        "agents",
+        ["ip", "netns", "exec", two_hosts["b"], launch, "--role", "agents", "--connect",
+         endpoint, "--run-id", "two-hosts", "--robot-ids", "0-1", "--out", str(agents_out)],
+        tmp_path / "agents.log",
+    )  # fmt: skip
+    world = Child(
+        "world",
+        ["ip", "netns", "exec", two_hosts["a"], launch, "2", "--role", "world", "--listen",
+         endpoint, "--out", str(world_out), "--evaluations", "4", "--steps", "500"],
+        tmp_path / "world.log",
+    )  # fmt: skip
+    try:
+        agents.start()
+        agent_log = agents_out / "logs" / "agent-0.log"
+        wait_for(
+            lambda: agent_log.exists() and b"no router reachable" in agent_log.read_bytes(),
+            120,
+            "an agent trying to reach the world that is not there yet",
+        )
+        assert endpoint in agent_log.read_text()
+        world.start()
+        wait_for(lambda: len(rows(world_out)) >= 2, 240, "evaluations before the cut")
+        ns, dev = two_hosts["link"]
+        _ip("-n", ns, "link", "set", dev, "down")
+        time.sleep(5)  # the length of the cut, not a wait for something to happen
+        _ip("-n", ns, "link", "set", dev, "up")
+        assert world.proc.wait(timeout=300) == 0, world.log.read_text()[-3000:]
+        assert agents.proc.wait(timeout=180) == 0, agents.log.read_text()[-3000:]
+        got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(world_out))
+        assert got == [(r, e) for r in range(2) for e in range(4)]  # each written once
+        assert "run complete" in world.log.read_text()
+        assert "agents complete" in agents.log.read_text()
+        assert "the world's config" in agent_log.read_text()  # it needed no config file
+    finally:
+        stop_all([agents, world])

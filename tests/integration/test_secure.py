@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -456,3 +457,32 @@ def test_the_launcher_runs_a_secured_swarm_of_two_robots_per_agent(tmp_path, lau
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == 2 and "--robots-per-agent 2" in proc.stderr
+
+
+def test_the_world_and_agents_roles_run_a_secured_swarm_split_over_two_launchers(tmp_path):
+    """Each host's launcher with --secure: the world role with the router's files, the agents
+    role with the agents' (no --connect: the endpoint is in their files)."""
+    deployment = make_deployment(tmp_path / "secure", 2)
+    world_out, agents_out = tmp_path / "world", tmp_path / "agents"
+    swarm = [sys.executable, "-m", "experiments", "swarm"]
+    world = subprocess.Popen(
+        [*swarm, "2", "--role", "world", "--secure", str(deployment), "--out", str(world_out),
+         "--run-id", "split", "--evaluations", "2", "--steps", "150"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        agents = subprocess.run(
+            [*swarm, "--role", "agents", "--secure", str(deployment), "--run-id", "split",
+             "--robot-ids", "0-1", "--out", str(agents_out)],
+            cwd=ROOT, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert agents.returncode == 0, agents.stderr[-3000:]
+        _, err = world.communicate(timeout=120)
+        assert world.returncode == 0 and "run complete" in err, err[-3000:]
+    finally:
+        if world.poll() is None:
+            world.send_signal(signal.SIGINT)
+            world.wait(timeout=60)
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(world_out))
+    assert got == [(r, e) for r in range(2) for e in range(2)]
+    assert "the world's config" in (agents_out / "logs" / "agent-0.log").read_text()

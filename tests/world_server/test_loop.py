@@ -181,3 +181,21 @@ def test_a_robot_placed_again_does_not_end_the_evaluations_of_its_last_placement
 def test_a_bad_protocol_is_refused():
     with pytest.raises(ValueError, match="protocol"):
         WorldLoop(World("hard"), steps=5, protocol="lazy", goal_radius_units=20.0)
+
+
+def test_in_a_shared_arena_a_rejoining_robot_takes_the_slot_its_id_defines():
+    """pymunk's order of bodies decides how touching robots' contacts are solved: in a shared
+    arena it must not depend on the order robots came back in."""
+    loop, slots = loop_with((0, 1, 2), mode="shared")
+    assert slots.tolist() == [0, 1, 2]
+    loop.remove(np.array([0, 2]))
+    assert loop.add((2,)).tolist() == [2]  # not the first free slot, 0
+    assert loop.add((0,)).tolist() == [0]
+    fresh = loop_with((0, 1, 2), mode="shared")[0].world
+    assert np.array_equal(loop.world.xy[2], fresh.xy[2])  # its own start, as when it first came
+    with pytest.raises(ValueError, match="taken"):
+        loop.add((1,))  # robot 1 is there
+    # control: an isolated robot takes any free slot (its run does not depend on it)
+    iso, _ = loop_with((0, 1, 2))
+    iso.remove(np.array([0, 2]))
+    assert iso.add((2,)).tolist() == [0]
