@@ -193,6 +193,37 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def _pss_uss_mb(pid: int) -> tuple[float, float]:
+    """(PSS, USS) of a process in MB, from /proc/PID/smaps_rollup (Linux): PSS shares each
+    shared page among the processes that map it, so the PSS of all processes sums to what
+    they hold together; USS is the memory only this process holds."""
+    pss = uss = 0
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            name, _, rest = line.partition(":")
+            if name == "Pss":
+                pss = int(rest.split()[0])
+            elif name in ("Private_Clean", "Private_Dirty"):
+                uss += int(rest.split()[0])
+    except OSError:
+        return float("nan"), float("nan")
+    return pss / 1024, uss / 1024
+
+
+def _memory(procs: list) -> dict:
+    """PSS and USS of the world, the observer and the agents (mean), and the total PSS."""
+    mem = [_pss_uss_mb(p.proc.pid) for p in procs]
+    agents = np.array(mem[2:])
+    return {
+        "pss_total_mb": round(sum(m[0] for m in mem)),
+        "pss_world_mb": round(mem[0][0]),
+        "pss_observer_mb": round(mem[1][0]),
+        "pss_agent_mb_mean": round(float(agents[:, 0].mean())),
+        "uss_agent_mb_mean": round(float(agents[:, 1].mean())),
+        "uss_world_mb": round(mem[0][1]),
+    }
+
+
 def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
     """128 agent processes in lockstep for 10 minutes: ticks/s over time, memory of every
     process at start and end, dropped messages, tick latency p50/p99.
@@ -223,6 +254,7 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                     if len(status.robot_ids) >= agents:
                         started = now
                         rss0 = [_rss_mb(p.proc.pid) for p in procs]
+                        mem0 = _memory(procs)
                         tick0 = status.tick
                     elif now > deadline:
                         raise RuntimeError("the soak swarm did not come up")
@@ -241,6 +273,7 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                 if now - started >= minutes * 60:
                     break
             rss1 = [_rss_mb(p.proc.pid) for p in procs]
+            mem1 = _memory(procs)
             growth = [100 * (b - a) / a for a, b in zip(rss0, rss1, strict=True) if a > 0]
             elapsed = samples[-1][0]
             last = samples[-1][1]
@@ -258,6 +291,8 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                 "rss_observer_mb": f"{rss0[1]:.0f}->{rss1[1]:.0f}",
                 "rss_agent_mb_mean": f"{np.mean(rss0[2:]):.0f}->{np.mean(rss1[2:]):.0f}",
                 "rss_growth_max_pct": round(max(growth), 2),
+                **{f"{k}_start": v for k, v in mem0.items()},
+                **{f"{k}_end": v for k, v in mem1.items()},
                 "drops": sum(last.drops.values()),
                 "tick_ms_p50": round(float(np.median(p50s)), 2),
                 "tick_ms_p99": round(float(np.max(p99s)), 2),
