@@ -38,7 +38,7 @@ from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import EvalReport, ObserverProgress, TraceMessage
-from swarm_protocol.served import agree, setting
+from swarm_protocol.served import setting
 from world_server.arena import load_arena
 from world_server.trace import FINE_CELL_UNITS, coarsen
 from world_server.world import WorldConfig
@@ -312,13 +312,6 @@ class ObserverNode:
 def main(argv: list[str] | None = None) -> int:
     p = znode.node_parser("python -m observer", __doc__, role="client")
     p.add_argument("--out", type=Path, required=True, help="the run directory")
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="the run's config.toml, checked against the one the world serves (default: the "
-        "world's)",
-    )
     p.add_argument("--robots", type=int, required=True, help="robots expected")
     p.add_argument(
         "--fitness", default=None, help="the robots' fitness (default: the config's [swarm] one)"
@@ -339,11 +332,10 @@ def main(argv: list[str] | None = None) -> int:
         mine = load_toml(args.config) if args.config else None
         args.out.mkdir(parents=True, exist_ok=True)
         session = znode.open_session(znode.options_from_args(args, role="client"))
-        world_config = znode.fetch_config(session, Keys(args.run_id), args.connect_timeout)
-        tables = agree(mine, world_config, source=str(args.config))
+        tables, where = znode.run_config(session, Keys(args.run_id), mine, args)
         parts = sections(
             tables,
-            f"the world's config {world_config.sha256[:12]}",
+            where,
             {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig},
         )
         run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena

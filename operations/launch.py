@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table
-from operations.processes import Child, free_port, stop_all, wait_ready
+from operations.processes import Child, free_port, stop_all, tend_agents, wait_ready
 from operations.secure import GRANTS_FILE, check_secret_modes
 from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
@@ -541,24 +541,7 @@ def supervise(
                         f"every agent finished, but the observer has reported only "
                         f"{bar.done} of {robots * evaluations} evaluations; see {observer.log}"
                     )
-            for a in agents:
-                if a.finished or a.alive:
-                    continue
-                code = a.proc.returncode
-                a.history.append(code)
-                if code == 0:
-                    a.finished = True
-                elif code == EXIT_WRITE_FAILED:
-                    raise RuntimeError(
-                        f"{a.name} could not write its checkpoint (disk full or "
-                        f"unwritable run directory); see {a.log}"
-                    )
-                elif args.restart == "on-failure" and a.restarts < args.max_restarts:
-                    a.restarts += 1
-                    print(f"{a.name} exited with {code}; restart {a.restarts}", file=sys.stderr)
-                    a.start()
-                else:
-                    raise RuntimeError(f"{a.name} exited with {code}; see {a.log}")
+            tend_agents(agents, restart=args.restart, max_restarts=args.max_restarts)
             world = children[0]
             if not world.alive:  # agents and observer reconnect to the restarted router
                 restart_or_fail(world, args, "the world server")

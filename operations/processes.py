@@ -13,11 +13,12 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from swarm_protocol.files import die_with_parent
+from swarm_protocol.files import EXIT_WRITE_FAILED, die_with_parent
 
 
 @dataclass
@@ -87,3 +88,33 @@ def stop_all(children: list[Child], grace_s: float = 10.0) -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(c.proc.pid, signal.SIGKILL)
             c.proc.wait(timeout=10)
+
+
+def tend_agents(agents: list[Child], *, restart: str, max_restarts: int) -> list[Child]:
+    """Deal with the agents that exited since the last look; returns those that finished.
+
+    Exit 0 finishes an agent; a failed checkpoint write ends the run (`RuntimeError`); any
+    other exit restarts it (it resumes from its checkpoint) under ``restart="on-failure"``,
+    at most `max_restarts` times, else ends the run.
+    """
+    finished = []
+    for a in agents:
+        if a.finished or a.alive:
+            continue
+        code = a.proc.returncode
+        a.history.append(code)
+        if code == 0:
+            a.finished = True
+            finished.append(a)
+        elif code == EXIT_WRITE_FAILED:
+            raise RuntimeError(
+                f"{a.name} could not write its checkpoint (disk full or "
+                f"unwritable run directory); see {a.log}"
+            )
+        elif restart == "on-failure" and a.restarts < max_restarts:
+            a.restarts += 1
+            print(f"{a.name} exited with {code}; restart {a.restarts}", file=sys.stderr)
+            a.start()
+        else:
+            raise RuntimeError(f"{a.name} exited with {code}; see {a.log}")
+    return finished

@@ -19,10 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from operations.processes import Child, stop_all
+from operations.processes import Child, stop_all, tend_agents
 from operations.secure import check_secret_modes
 from swarm_protocol.errors import ConfigError
-from swarm_protocol.files import EXIT_WRITE_FAILED
 from swarm_protocol.keys import MAX_ROBOT_ID, agent_id_of, check_id
 
 _RANGE = re.compile(r"^(\d+)(?:-(\d+))?$")
@@ -135,22 +134,8 @@ def supervise_agents(agents: list[Child], args: argparse.Namespace, stop: dict) 
     """Until every agent has finished (exit 0): restart the ones that fail; True if all did."""
     said = time.monotonic()
     while not stop["flag"]:
-        for a in agents:
-            if a.finished or a.alive:
-                continue
-            code = a.proc.returncode
-            a.history.append(code)
-            if code == 0:
-                a.finished = True
-                print(f"{a.name} finished", file=sys.stderr)
-            elif code == EXIT_WRITE_FAILED:
-                raise RuntimeError(f"{a.name} could not write its checkpoint; see {a.log}")
-            elif args.restart == "on-failure" and a.restarts < args.max_restarts:
-                a.restarts += 1
-                print(f"{a.name} exited with {code}; restart {a.restarts}", file=sys.stderr)
-                a.start()
-            else:
-                raise RuntimeError(f"{a.name} exited with {code}; see {a.log}")
+        for a in tend_agents(agents, restart=args.restart, max_restarts=args.max_restarts):
+            print(f"{a.name} finished", file=sys.stderr)
         if all(a.finished for a in agents):
             return True
         if time.monotonic() - said > 5.0:

@@ -46,7 +46,7 @@ from swarm_protocol.keys import Keys, agent_id_of, check_id
 from swarm_protocol.messages import Act, EvalReport, Sense, SmsShare
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
-from swarm_protocol.served import agree, setting
+from swarm_protocol.served import setting
 
 log = logging.getLogger("robot_agent")
 LEASE_MS = 1000
@@ -359,13 +359,6 @@ def main(argv: list[str] | None = None) -> int:
         help="default: the [swarm] fitness of the config the world serves",
     )
     p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="the run's config.toml, checked against the one the world serves (default: the "
-        "world's)",
-    )
-    p.add_argument(
         "--checkpoint-dir",
         type=Path,
         default=None,
@@ -391,11 +384,10 @@ def main(argv: list[str] | None = None) -> int:
         session = znode.open_session(
             znode.options_from_args(args, role="client", lease_ms=LEASE_MS)
         )
-        world_config = znode.fetch_config(session, keys, args.connect_timeout)
-        tables = agree(mine, world_config, source=str(args.config))
+        tables, where = znode.run_config(session, keys, mine, args)
         parts = sections(
             tables,
-            f"the world's config {world_config.sha256[:12]}",
+            where,
             {
                 "run": RunConfig,
                 "robot": RobotConfig,

@@ -25,7 +25,7 @@ from swarm_protocol import codec
 from swarm_protocol.errors import ConfigError, MessageError
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import ServedConfig
-from swarm_protocol.served import served
+from swarm_protocol.served import agree, served
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_S = 60.0
@@ -91,6 +91,13 @@ def add_arguments(parser: argparse.ArgumentParser, *, role: Role) -> None:
         help="a zenoh config file (for several hosts, TLS, access control)",
     )
     if role == "client":
+        parser.add_argument(
+            "--config",
+            type=Path,
+            default=None,
+            help="the run's config.toml, checked against the one the world serves (default: "
+            "the world's)",
+        )
         g.add_argument(
             "--connect-timeout",
             type=float,
@@ -230,3 +237,13 @@ def fetch_config(
             left,
         )
         time.sleep(min(1.0, max(0.05, left)))
+
+
+def run_config(
+    session: zenoh.Session, keys: Keys, mine: dict[str, Any] | None, args: argparse.Namespace
+) -> tuple[dict[str, Any], str]:
+    """A client's config: the world's (fetched until ``--connect-timeout``), which its own
+    ``--config`` tables `mine`, if given, must equal; and the name of its source for errors."""
+    world = fetch_config(session, keys, args.connect_timeout)
+    tables = agree(mine, world, source=str(args.config))
+    return tables, f"the world's config {world.sha256[:12]}"
