@@ -424,6 +424,25 @@ def _what(jobs: list, extras: dict, model: dict) -> str:
     )
 
 
+def _recordings_lines(root: Path) -> list[str]:
+    """The run's Rerun recordings (the swarm's, or one per run of ``replicate --record``),
+    linked from the report directory, with how to open them."""
+    found = sorted(root.glob("recording*.rrd")) + sorted(root.glob("*/*/run-*/recording*.rrd"))
+    if not found:
+        return []
+    lines = [
+        "## Recordings",
+        "",
+        f"{len(found)} Rerun recording(s); open one with `rerun FILE` (the layout opens ready:"
+        " the arena, the series of every robot, the events):",
+        "",
+    ]
+    lines += [f"- [{p.relative_to(root)}](../{p.relative_to(root)})" for p in found[:200]]
+    if len(found) > 200:
+        lines.append(f"- ... and {len(found) - 200} more under {root}")
+    return [*lines, ""]
+
+
 def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: float) -> str:
     meta = extras.get("meta", {})
     wall = (
@@ -452,6 +471,7 @@ def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: 
         "- [model.md](model.md): sms counts, coverage, paths, restarts, goal",
         *[f"- [{f}]({f})" for f in figures],
         "",
+        *_recordings_lines(root),
         "## Figures",
         "",
         *[f"![{f}]({f})" for f in figures],

@@ -107,7 +107,9 @@ def agent_rows(quick: bool) -> Iterator[dict]:
             yield {"bench": "agent", "fitness": fitness, "n": k, "robot_steps_per_s": round(rate)}
 
 
-def _run_arena_s(fitness: str, n: int, steps: int, evaluations: int) -> float:
+def _run_arena_s(
+    fitness: str | list[str], n: int, steps: int, evaluations: int, *, record: bool = False
+) -> float:
     import tempfile
     from pathlib import Path
 
@@ -115,10 +117,11 @@ def _run_arena_s(fitness: str, n: int, steps: int, evaluations: int) -> float:
     from experiments.runner import Job, run_arena
 
     cfg = ExperimentConfig().replace("run", evaluations=evaluations, steps=steps)
-    jobs = [Job("hard", fitness, k) for k in range(n)]
+    names = [fitness] if isinstance(fitness, str) else fitness
+    jobs = [Job("hard", f, k) for f in names for k in range(n)]
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        run_arena(jobs, cfg, Path(tmp))
+        run_arena(jobs, cfg, Path(tmp), record=record)
         return time.perf_counter() - start
 
 
@@ -214,7 +217,7 @@ def recording_rows(quick: bool) -> Iterator[dict]:
             start = time.perf_counter()
             for t in range(0, ticks, 10):  # the world's snapshot period
                 xy += rng.normal(0, 1.0, xy.shape)
-                rec.log_poses(t, tuple(range(robots)), xy, heading)
+                rec.log_poses(t, tuple(range(robots)), xy, heading, rng.uniform(0, 1, (robots, 8)))
                 if t % 2000 == 0 and t:
                     for r in range(robots):
                         rec.log_evaluation(
@@ -240,6 +243,107 @@ def recording_rows(quick: bool) -> Iterator[dict]:
         }
 
 
+def _loop_s(n: int, steps: int, evaluations: int, record_every: int) -> tuple[float, list]:
+    """Seconds of `evaluations` evaluations of `n` curiosity robots, world loop and agents in
+    one process, the world keeping paths and the agents the sms of every `record_every`-th
+    evaluation (0: neither); and the agents' sms traces."""
+    from robot_agent.agent import AgentBatch, AgentConfig, robot_seed
+    from world_server.loop import WorldLoop
+    from world_server.world import World
+
+    world = World("hard", mode="isolated")
+    loop = WorldLoop(
+        world, steps=steps, protocol="paper", goal_radius_units=20.0,
+        record_paths=record_every > 0,
+    )  # fmt: skip
+    ids = tuple(range(n))
+    slots = loop.add(ids)
+    agent = AgentBatch(
+        list(ids), ["curiosity"] * n, [robot_seed(0, r) for r in ids],
+        config=AgentConfig(evaluations=evaluations, steps=steps), record_sms_every=record_every,
+    )  # fmt: skip
+    traces, ended = [], []
+    start = time.perf_counter()
+    sense = loop.sense(slots, ids, tick=0)
+    while True:
+        act, _ = agent.act(sense)
+        traces += agent.sms_traces
+        agent.sms_traces.clear()
+        if act.done.all():
+            return time.perf_counter() - start, traces + ended
+        loop.take_act(slots, act)
+        ended += [e.trace for e in loop.step() if e.trace.path_xy is not None][:1]
+        sense = loop.sense(slots, ids, tick=loop.tick)
+
+
+def sms_recording_rows(quick: bool) -> Iterator[dict]:
+    """What recording the sensori-motor states costs a swarm: the bytes of an agent's
+    `SmsTrace` and of the path a recorded trace carries (one evaluation of 2000 steps in the
+    hard maze), and robot-steps/s of world and agents stepped in one process with nothing
+    recorded, every 10th evaluation recorded (the default) and every evaluation (steady state:
+    two evaluations less one, best of two, after a warm-up)."""
+    from swarm_protocol import codec
+    from swarm_protocol.messages import TraceMessage
+
+    steps = 200 if quick else 2000
+    _, found = _loop_s(1, steps, 1, 1)
+    sms = next(t for t in found if hasattr(t, "clusters"))
+    trace = next(t for t in found if hasattr(t, "fine_cells"))
+    plain = TraceMessage(
+        0, 0, 0, trace.fine_cells, trace.fine_steps, trace.end_xy, trace.end_heading_rad,
+        trace.goal_distance_units, trace.goal_reached, trace.path_units,
+    )  # fmt: skip
+    with_path = TraceMessage(*[getattr(plain, f) for f in list(vars(plain))[:-2]], trace.path_xy)
+    yield {
+        "bench": "recording-sms-bytes",
+        "steps": steps,
+        "sms_states": len(sms.counts),
+        "sms_trace_bytes": len(codec.encode(sms)),
+        "trace_bytes": len(codec.encode(plain)),
+        "trace_with_path_bytes": len(codec.encode(with_path)),
+    }
+    for n in (1, 64):
+        settings = (0, 10, 1)
+        for every in settings:
+            _loop_s(n, min(steps, 100), 1, every)  # warm-up
+        # the settings interleaved, best of three: the VM's speed drifts within minutes
+        one = {e: min(_loop_s(n, steps, 1, e)[0] for _ in range(3)) for e in settings}
+        two = {e: min(_loop_s(n, steps, 2, e)[0] for _ in range(3)) for e in settings}
+        for every in settings:
+            yield {
+                "bench": "recording-sms",
+                "n": n,
+                "record_sms_every": every,
+                "robot_steps_per_s": round(n * steps / max(two[every] - one[every], 1e-9)),
+            }
+
+
+def replicate_recording_rows(quick: bool) -> Iterator[dict]:
+    """What ``replicate --record`` costs an in-process batch: the wall time of 4 runs of each
+    fitness (16 robots stepped together, as a replicate worker steps its runs), 10 evaluations
+    of 2000 steps, without and with the recordings (set-up and closing included)."""
+    steps, evaluations = (200, 5) if quick else (2000, 10)
+    fitnesses = list(FITNESS_NAMES)
+    _run_arena_s(fitnesses, 1, 100, 1, record=True)  # warm-up: imports, kernels, rerun
+    plain = min(_run_arena_s(fitnesses, 4, steps, evaluations) for _ in range(2))
+    recorded = min(_run_arena_s(fitnesses, 4, steps, evaluations, record=True) for _ in range(2))
+    yield {
+        "bench": "recording-replicate",
+        "runs": 4 * len(fitnesses),
+        "evaluations": evaluations,
+        "steps": steps,
+        "plain_s": round(plain, 2),
+        "recorded_s": round(recorded, 2),
+        "overhead_percent": round(100 * (recorded - plain) / plain, 1),
+    }
+
+
+def all_recording_rows(quick: bool) -> Iterator[dict]:
+    yield from recording_rows(quick)
+    yield from sms_recording_rows(quick)
+    yield from replicate_recording_rows(quick)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
@@ -255,7 +359,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="over Zenoh: lockstep swarms beside the bare Zenoh ceiling",
     )
-    p.add_argument("--recording", action="store_true", help="Rerun file size for 32 robots")
+    p.add_argument(
+        "--recording",
+        action="store_true",
+        help="the Rerun recording: file size for 32 robots, what recording sms costs a swarm "
+        "(bytes, robot-steps/s), what replicate --record costs",
+    )
     p.add_argument(
         "--startup",
         action="store_true",
@@ -280,7 +389,7 @@ def run(args: argparse.Namespace) -> int:
         "pipeline": pipeline_rows,
         "swarm": swarm_rows,
         "soak": soak_rows,
-        "recording": recording_rows,
+        "recording": all_recording_rows,
         "startup": startup_rows,
     }
     default = [name for name in benches if name != "soak"]

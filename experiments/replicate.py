@@ -61,6 +61,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--config", type=Path, default=None, help="TOML overriding model numbers")
     p.add_argument("--force", action="store_true", help="overwrite a different experiment")
+    p.add_argument(
+        "--record",
+        action="store_true",
+        help="write each run's Rerun recording (run-NN/recording.rrd): the best individual's "
+        "trajectory by sms cluster, heat maps, series per evaluation",
+    )
     p.set_defaults(run=run)
 
 
@@ -137,7 +143,9 @@ def partition(jobs: list[Job], workers: int, *, shared: bool = False) -> list[li
     return [jobs[i : i + size] for i in range(0, len(jobs), size)]
 
 
-def _worker(jobs: list[Job], cfg: ExperimentConfig, root: Path, queue: mp.Queue) -> None:
+def _worker(
+    jobs: list[Job], cfg: ExperimentConfig, root: Path, queue: mp.Queue, record: bool = False
+) -> None:
     try:
         by_arena: dict[str, list[Job]] = defaultdict(list)
         for j in jobs:
@@ -148,6 +156,7 @@ def _worker(jobs: list[Job], cfg: ExperimentConfig, root: Path, queue: mp.Queue)
                 cfg,
                 root,
                 progress=lambda job, evals, steps: queue.put(("progress", job, evals)),
+                record=record,
             )
         queue.put(("done", None, None))
     except OSError as exc:  # disk full, unwritable directory: the checkpoints are intact
@@ -173,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     )
     record_session(out, resumed)
     start = time.perf_counter()
-    execute(jobs, cfg, out, workers=min(args.workers, len(jobs)))
+    execute(jobs, cfg, out, workers=min(args.workers, len(jobs)), record=args.record)
     wall = time.perf_counter() - start
     write_summary(out, cfg.metrics, {arena_label(a): a for a in experiment["arenas"]})
     sessions = len(read_sessions(out))
@@ -189,12 +198,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def execute(jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int) -> None:
+def execute(
+    jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int, record: bool = False
+) -> None:
     """Run the jobs over `workers` processes with progress bars on stderr."""
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     chunks = partition(jobs, workers, shared=cfg.world.mode == "shared")
-    procs = [ctx.Process(target=_worker, args=(c, cfg, root, queue), daemon=True) for c in chunks]
+    procs = [
+        ctx.Process(target=_worker, args=(c, cfg, root, queue, record), daemon=True) for c in chunks
+    ]
     total_evals = len(jobs) * cfg.run.evaluations
     quiet = not sys.stderr.isatty()
     overall = tqdm(

@@ -41,9 +41,15 @@ Progress = Callable[[Job, int, int], None]  # (job, evaluations done, robot-step
 
 
 def run_arena(
-    jobs: Sequence[Job], config: ExperimentConfig, root: Path, *, progress: Progress | None = None
+    jobs: Sequence[Job],
+    config: ExperimentConfig,
+    root: Path,
+    *,
+    progress: Progress | None = None,
+    record: bool = False,
 ) -> None:
-    """Run (or resume) every job, all in one arena, to the end of its budget."""
+    """Run (or resume) every job, all in one arena, to the end of its budget; with `record`,
+    each run also writes its Rerun recording (`observer.recorder.RunRecording`)."""
     arenas = {j.arena for j in jobs}
     if len(arenas) != 1:
         raise ValueError(f"run_arena takes jobs of one arena, got {sorted(arenas)}")
@@ -56,7 +62,7 @@ def run_arena(
     )  # fmt: skip
     loop = WorldLoop(
         world, steps=steps, protocol=cfg.run.protocol,
-        goal_radius_units=cfg.metrics.goal_radius_units,
+        goal_radius_units=cfg.metrics.goal_radius_units, record_paths=record,
     )  # fmt: skip
     k = len(jobs)
     ids = tuple(range(k))  # a robot's row in the batch, and its start slot in a shared arena
@@ -67,6 +73,7 @@ def run_arena(
         [robot_seed(cfg.run.seed, j.run) for j in jobs],
         config=cfg.agent(),
         robot=cfg.robot,
+        record_sms_every=1 if record else 0,
     )
     fine, metric = arena.grid(FINE_CELL_UNITS), arena.grid(cfg.metrics.cell_sides[0])
     files = [RunFiles(j.directory(root)) for j in jobs]
@@ -80,20 +87,45 @@ def run_arena(
                 loop.place(slots[[row]], np.array([saved["pose"]]))
         if progress is not None:
             progress(jobs[row], done, done * steps)
+    recordings = []
+    if record:
+        from observer.recorder import RunRecording  # rerun, only for a recorded experiment
+
+        recordings = [
+            RunRecording(
+                j.directory(root),
+                arena,
+                metric,
+                run=j.run,
+                steps=steps,
+                robot=cfg.robot,
+                sensors=cfg.world.sensors,
+            )
+            for j in jobs
+        ]
     pairs = Pairs()
     try:
         sense = loop.sense(slots, ids, tick=loop.tick, position=True)
         while True:
             act, reports = agent.act(sense)
+            sms_of = {t.robot_id: t for t in agent.sms_traces}
+            agent.sms_traces.clear()
             for report in reports:
                 met = pairs.report(report)  # its trace came with the last step
                 assert met is not None, f"no trace for {report}"
                 _, trace = met
                 row = report.robot_id
-                cells = len(coarsen(trace.fine_cells, fine, metric))
+                cells = coarsen(trace.fine_cells, fine, metric)
                 done = report.evaluation + 1
+                if recordings:
+                    recordings[row].evaluation(
+                        evaluation=report.evaluation, fitness=report.fitness,
+                        sigma=report.sigma, sms_count=report.sms_count,
+                        restarts=report.restarts, cells=cells, path_xy=trace.path_xy,
+                        sms=sms_of.get(row),
+                    )  # fmt: skip
                 files[row].append(
-                    evaluation_row(report, trace, cells_visited=cells, tick=done * steps),
+                    evaluation_row(report, trace, cells_visited=len(cells), tick=done * steps),
                     trace.fine_cells,
                     trace.fine_steps,
                 )
@@ -111,3 +143,5 @@ def run_arena(
     finally:
         for f in files:
             f.close()
+        for r in recordings:
+            r.close()

@@ -37,9 +37,17 @@ from swarm_protocol.drops import Drops
 from swarm_protocol.errors import MessageError, SwarmError
 from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
 from swarm_protocol.keys import Keys
-from swarm_protocol.messages import EvalReport, ObserverProgress, TraceMessage
+from swarm_protocol.messages import (
+    EvalReport,
+    ObserverProgress,
+    SmsTrace,
+    TraceMessage,
+    WorldStatus,
+)
+from swarm_protocol.robot import RobotConfig
 from swarm_protocol.served import setting
 from world_server.arena import load_arena
+from world_server.sensors import SensorConfig
 from world_server.trace import FINE_CELL_UNITS, coarsen
 from world_server.world import WorldConfig
 
@@ -60,6 +68,9 @@ class ObserverNode:
         evaluations: int,
         pose_every: int = 10,
         stall_warn_s: float = 60.0,
+        robot: RobotConfig | None = None,
+        sensors: SensorConfig | None = None,
+        viewer_url: str | None = None,
     ) -> None:
         self.keys, self.out = keys, Path(out)
         self.stall_warn_s = stall_warn_s
@@ -76,7 +87,23 @@ class ObserverNode:
         while path.exists():
             n += 1
             path = self.out / f"recording-{n}.rrd"
-        self.recorder = Recorder(path, self.arena, self.grid, pose_every=pose_every)
+        self.recorder = Recorder(
+            path, self.arena, self.grid, robot=robot, sensors=sensors, pose_every=pose_every,
+            viewer_url=viewer_url,
+        )  # fmt: skip
+        self.recorder.log_event(
+            f"observer {'resumed' if n > 1 else 'started'}: {robots} robots x {evaluations} "
+            f"evaluations, {fitness}, {self.arena.name}",
+            tick=0,
+        )
+        # a recorded evaluation's path (from the world's trace) and sms (from the agent) meet
+        # here, whichever comes first
+        self._paths: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
+        self._sms: dict[tuple[int, int], SmsTrace] = {}
+        self._agents: tuple[str, ...] = ()
+        self._robots_seen: tuple[int, ...] = ()
+        self._drops_seen: dict[str, int] = {}
+        self._world_epoch: int | None = None
         self.tables: dict[int, RunTable] = {}
         self.written: set[tuple[int, int]] = set()
         # per robot, n such that its evaluations 0..n-1 are all written (what agents and
@@ -102,6 +129,10 @@ class ObserverNode:
             ),
             session.declare_subscriber(
                 keys.all_traces, lambda s: enqueue(("trace", str(s.key_expr), s.payload.to_bytes()))
+            ),
+            session.declare_subscriber(
+                keys.all_clusters,
+                lambda s: enqueue(("clusters", str(s.key_expr), s.payload.to_bytes())),
             ),
             session.declare_subscriber(
                 keys.snapshot, lambda s: enqueue(("snapshot", "", s.payload.to_bytes()))
@@ -223,15 +254,72 @@ class ObserverNode:
             elif kind == "trace":
                 rid = self.keys.robot_of(key, "trace")
                 tr = codec.decode(payload, "trace", robot_id=rid)
+                if tr.path_xy is not None:
+                    self._keep(self._paths, (rid, tr.evaluation), (tr.path_xy, tr.tick))
                 self._write(self.pairs.trace(rid, tr.evaluation, tr))
+            elif kind == "clusters":
+                rid = self.keys.robot_of(key, "clusters")
+                sms = codec.decode(payload, "clusters", robot_id=rid)
+                self._keep(self._sms, (rid, sms.evaluation), sms)
             elif kind == "snapshot":
                 snap = codec.decode(payload, "snapshot")
                 self._last_tick = snap.tick
-                self.recorder.log_poses(snap.tick, snap.robot_ids, snap.xy, snap.heading_rad)
+                self.recorder.log_poses(
+                    snap.tick, snap.robot_ids, snap.xy, snap.heading_rad, snap.readings
+                )
             elif kind == "status":
-                self.world_drops = dict(codec.decode(payload, "status").drops)
+                self._status(codec.decode(payload, "status"))
         except MessageError as err:
             self.drops.add(err)
+            self.recorder.log_event(f"dropped a message: {err}", tick=self._last_tick, level="WARN")
+
+    def _keep(self, store: dict, key: tuple[int, int], value: object) -> None:
+        """Hold a recorded evaluation's path or sms until the other arrives; then log both."""
+        store[key] = value
+        if key in self._paths and key in self._sms:
+            (path_xy, tick), sms = self._paths.pop(key), self._sms.pop(key)
+            self.recorder.log_sms(
+                robot_id=key[0], evaluation=key[1], tick=tick, path_xy=path_xy,
+                clusters=sms.clusters, centroids=sms.centroids, counts=sms.counts,
+                inherited=sms.inherited,
+            )  # fmt: skip
+        for held in (self._paths, self._sms):  # a half whose other half never comes
+            while len(held) > 4 * max(self.robots, 16):
+                held.pop(next(iter(held)))
+
+    def _status(self, status: WorldStatus) -> None:
+        """The world's status: its drop counters, and the run's events (agents joining or
+        leaving, dropped messages) for the recording's log."""
+        self.world_drops = dict(status.drops)
+        tick = status.tick
+        if self._world_epoch is not None and status.epoch != self._world_epoch:
+            self.recorder.log_event(
+                f"the world restarted (its clock at {tick})", tick=tick, level="WARN"
+            )
+            self._drops_seen = {}  # the new world counts from zero
+        self._world_epoch = status.epoch
+        for agent in sorted(set(status.agents) - set(self._agents)):
+            self.recorder.log_event(f"{agent} joined", tick=tick)
+        for agent in sorted(set(self._agents) - set(status.agents)):
+            self.recorder.log_event(f"{agent} left", tick=tick, level="WARN")
+        self._agents = status.agents
+        robots = set(status.robot_ids)
+        if robots != set(self._robots_seen):
+            self.recorder.log_event(
+                f"{len(robots)} robots in the arena: {sorted(robots)[:16]}"
+                + (" ..." if len(robots) > 16 else ""),
+                tick=tick,
+            )
+            self._robots_seen = status.robot_ids
+        for kind, count in sorted(status.drops.items()):
+            before = self._drops_seen.get(kind, 0)
+            if count > before:
+                self.recorder.log_event(
+                    f"world dropped {count - before} message(s): {kind} ({count} in all)",
+                    tick=tick,
+                    level="WARN",
+                )
+        self._drops_seen = dict(status.drops)
 
     def _write(self, met: tuple[EvalReport, TraceMessage] | None) -> None:
         if met is None:
@@ -303,6 +391,11 @@ class ObserverNode:
     def close(self) -> None:
         self._publish_progress()  # the finished agents waiting on it may leave
         self._flush_heat()
+        done = "complete" if self.complete else "stopped"
+        self.recorder.log_event(
+            f"run {done}: {len(self.written)} of {self.expected} evaluations written",
+            tick=self._last_tick,
+        )
         summary = self.summary()
         with open(self.out / "summary.json", "w") as fh:
             json.dump(summary, fh, indent=2, allow_nan=True)
@@ -317,6 +410,13 @@ def main(argv: list[str] | None = None) -> int:
         "--fitness", default=None, help="the robots' fitness (default: the config's [swarm] one)"
     )
     p.add_argument("--pose-every", type=int, default=10, help="ticks between logged poses")
+    p.add_argument(
+        "--viewer-url",
+        default=None,
+        metavar="URL",
+        help="also stream the recording to the Rerun viewer listening there "
+        "(rerun+http://HOST:PORT/proxy); the file is written as well",
+    )
     p.add_argument(
         "--stall-warn",
         type=float,
@@ -336,7 +436,12 @@ def main(argv: list[str] | None = None) -> int:
         parts = sections(
             tables,
             where,
-            {"run": RunConfig, "metrics": MetricsConfig, "world": WorldConfig},
+            {
+                "run": RunConfig,
+                "metrics": MetricsConfig,
+                "world": WorldConfig,
+                "robot": RobotConfig,
+            },
         )
         run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
         fitness = setting(tables, "swarm", "fitness", args.fitness, option="--fitness")
@@ -358,6 +463,9 @@ def main(argv: list[str] | None = None) -> int:
             stall_warn_s=args.stall_warn,
             evaluations=run.evaluations,
             pose_every=args.pose_every,
+            robot=parts["robot"],
+            sensors=parts["world"].sensors,
+            viewer_url=args.viewer_url,
         )
 
         def stop(signum: int, frame: object) -> None:

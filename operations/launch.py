@@ -31,6 +31,7 @@ from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table
 from operations.processes import Child, free_port, stop_all, tend_agents, wait_ready
 from operations.secure import GRANTS_FILE, check_secret_modes
+from operations.viewer import start_viewer
 from robot_agent.fitness import FITNESSES
 from swarm_protocol import codec
 from swarm_protocol import node as znode
@@ -39,6 +40,7 @@ from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys, agent_plan, check_id
 from swarm_protocol.messages import ObserverProgress
+from swarm_protocol.served import SMS_EVERY, sms_every
 from world_server.arena import load_arena
 
 EXTRA_TABLES = ("swarm", "meta")
@@ -144,6 +146,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="seconds finished agents wait for the observer to write their last reports; "
         "an observer still short of rows some seconds later ends the run INCOMPLETE",
     )
+    p.add_argument(
+        "--record-sms-every",
+        type=int,
+        default=None,
+        metavar="E",
+        help="every E evaluations the recording shows each robot's trajectory coloured by "
+        "the sensori-motor state of each step, and its table of states (default 10; 0: never)",
+    )
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="also stream the recording live to a Rerun viewer started for it (it stays open "
+        "after the run; without a display the recording goes to the file only)",
+    )
+    p.add_argument(
+        "--viewer-url",
+        default=None,
+        metavar="URL",
+        help="stream the recording to the Rerun viewer already listening there, e.g. "
+        "rerun+http://127.0.0.1:9876/proxy (implies --viewer; the file is written too)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite a different run")
     p.add_argument(
         "--secure",
@@ -164,12 +187,14 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
         value = getattr(args, name)
         return value if value is not None else saved.get(name, default)
 
-    swarm = {
+    swarm: dict = {
         "agents": args.agents,
         "fitness": pick("fitness", "curiosity"),
         "clock": pick("clock", "lockstep"),
         "robots_per_agent": pick("robots_per_agent", 1),
+        "record_sms_every": pick("record_sms_every", SMS_EVERY),
     }
+    sms_every({"swarm": swarm})  # an integer >= 0, or a ConfigError naming the key
     run_defaults = {"evaluations": 20, "steps": 500, "protocol": "embodied"}
     if args.config is None or "run" not in tomllib.loads(args.config.read_text()):
         cfg = cfg.replace("run", **run_defaults)
@@ -282,6 +307,9 @@ def run(args: argparse.Namespace) -> int:
     py = sys.executable
     config = str(out / "config.toml")
     logs = out / "logs"
+    viewer_url = args.viewer_url
+    if args.viewer and not viewer_url:
+        viewer_url = start_viewer(out / "recording.rrd")
     uses_position = FITNESSES[swarm["fitness"]][0].uses_position
     world_cmd = [
         py,
@@ -321,6 +349,7 @@ def run(args: argparse.Namespace) -> int:
             "--robots",
             str(n * k),
             *zenoh_args("observer", "client"),
+            *(["--viewer-url", viewer_url] if viewer_url else []),
         ],
         logs / "observer.log",
     )

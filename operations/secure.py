@@ -20,8 +20,8 @@ even for a moment), and the launcher refuses a secured run whose secret files ar
 group or others (`check_secret_modes`).
 
 The access-control list denies by default. An agent may declare exactly one liveliness token,
-the one naming its own robots, publish only on its own act key and its robots' eval and sms
-keys, and receive only its own senses, the sms tables and the observer's progress. Only the
+the one naming its own robots, publish only on its own act key and its robots' eval, sms and
+clusters keys, and receive only its own senses, the sms tables and the observer's progress. Only the
 world publishes senses (the world is the router: its messages leave through the egress rules
 of the clients they reach). The observer and the monitor only read. The README's security
 section gives the threat model.
@@ -96,7 +96,11 @@ def agent_rules(agent_id: str, robots: tuple[int, ...]) -> list[dict]:
     ids = ",".join(str(r) for r in robots)
     own = [f"swarm/*/agent/{a}/act"]
     for r in robots:
-        own += [f"swarm/*/robot/{r}/eval", f"swarm/*/robot/{r}/sms"]
+        own += [
+            f"swarm/*/robot/{r}/eval",
+            f"swarm/*/robot/{r}/sms",
+            f"swarm/*/robot/{r}/clusters",
+        ]
     return [
         rule(f"{a}-publish", ["put"], ["ingress"], own),
         # a client's publisher sends only once told that someone subscribes; the world and
@@ -105,7 +109,12 @@ def agent_rules(agent_id: str, robots: tuple[int, ...]) -> list[dict]:
             f"{a}-publish-interest",
             ["declare_subscriber"],
             ["egress"],
-            ["swarm/*/agent/*/act", "swarm/*/robot/*/eval", "swarm/*/robot/*/sms"],
+            [
+                "swarm/*/agent/*/act",
+                "swarm/*/robot/*/eval",
+                "swarm/*/robot/*/sms",
+                "swarm/*/robot/*/clusters",
+            ],
         ),
         # exactly its own token: the world takes the robot ids an agent hosts from it
         rule(f"{a}-token", ["liveliness_token"], ["ingress"], [f"swarm/*/alive/agent/{a}/{ids}"]),

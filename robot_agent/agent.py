@@ -33,7 +33,7 @@ from robot_agent.fitness.displacement import DisplacementConfig
 from robot_agent.fitness.novelty import NoveltyConfig
 from swarm_protocol import codec
 from swarm_protocol.compiled import kernel
-from swarm_protocol.messages import Act, EvalReport, Sense
+from swarm_protocol.messages import Act, EvalReport, Sense, SmsTrace
 from swarm_protocol.robot import RobotConfig
 
 SMS_DIM = N_INPUTS + 2
@@ -84,7 +84,12 @@ class _Group:
 
 
 class AgentBatch:
-    """K robots' brains. ``robot_ids[i]`` runs fitness ``fitnesses[i]`` from ``seeds[i]``."""
+    """K robots' brains. ``robot_ids[i]`` runs fitness ``fitnesses[i]`` from ``seeds[i]``.
+
+    With ``record_sms_every`` E > 0, every E-th evaluation (0, E, 2E, ...) of a robot whose
+    fitness clusters online keeps the index of the sensori-motor state each step joined; its
+    end leaves an `SmsTrace` in ``sms_traces`` (taken by the caller) for the recording.
+    """
 
     def __init__(
         self,
@@ -94,7 +99,10 @@ class AgentBatch:
         *,
         config: AgentConfig | None = None,
         robot: RobotConfig | None = None,
+        record_sms_every: int = 0,
     ) -> None:
+        if record_sms_every < 0:
+            raise ValueError(f"record_sms_every must be >= 0, got {record_sms_every}")
         if not (len(robot_ids) == len(fitnesses) == len(seeds)) or not robot_ids:
             raise ValueError("need one fitness and one seed per robot id, and at least one robot")
         unknown = sorted(set(fitnesses) - set(FITNESSES))
@@ -138,8 +146,30 @@ class AgentBatch:
         self._tick_kernel = _tick()
         self._hidden = self.config.controller.hidden
         self._step_of = np.zeros(self.k, dtype=np.int64)
+        # the recording: per robot, its row in the clusterer (-1: its fitness does not cluster
+        # online), and the states the steps of a recorded evaluation joined
+        self.record_sms_every = record_sms_every
+        self._cluster_pos = np.full(self.k, -1, dtype=np.int64)
+        if self.clusters is not None:
+            self._cluster_pos[self._cluster_rows] = np.arange(self.clusters.n_robots)
+            if record_sms_every:
+                # (steps, robots): a tick writes one contiguous row
+                self._joined = np.zeros(
+                    (self.config.steps, self.clusters.n_robots), dtype=np.uint16
+                )
+        self._recording = False
+        self.sms_traces: list[SmsTrace] = []
         for row in range(self.k):
             self._start(row)  # after the clusterer exists: discovery loads its table
+        self._update_recording()
+
+    def _update_recording(self) -> None:
+        """Whether this evaluation of any robot that clusters is one the recording shows."""
+        e = self.record_sms_every
+        self._recording = bool(
+            e and self.clusters is not None
+            and np.any((self.evaluation % e == 0) & ~self.done & (self._cluster_pos >= 0))
+        )  # fmt: skip
 
     def _build_groups(self, aux: list[np.random.Generator]) -> list[_Group]:
         groups = []
@@ -194,6 +224,8 @@ class AgentBatch:
         if self._pending:
             if self.clusters is not None:
                 self.clusters.observe(self._sms[self._cluster_rows])
+                if self._recording:
+                    self._joined[self.step] = self.clusters.joined
             if self._observers:
                 tick = TickView(
                     self._readings, self._motors, self._sms, sense.translation_units,
@@ -236,6 +268,7 @@ class AgentBatch:
         reports = []
         for row in np.flatnonzero(~self.done):
             reports.append(self._end_evaluation(int(row), sense))
+        self._update_recording()
         return reports
 
     def _end_evaluation(self, row: int, sense: Sense) -> EvalReport:
@@ -253,6 +286,20 @@ class AgentBatch:
             r, accepted=told.outcome is Outcome.ACCEPTED, fresh=fresh, restarted=told.restarted
         )
         sms_count = g.fitness.sms_count(r)
+        pos = int(self._cluster_pos[row])
+        e = self.record_sms_every
+        if e and pos >= 0 and self.evaluation[row] % e == 0:
+            centroids, counts = self.clusters.table(pos)  # before the next evaluation begins
+            self.sms_traces.append(
+                SmsTrace(
+                    self.robot_ids[row],
+                    int(self.evaluation[row]),
+                    self._joined[:, pos].copy(),
+                    centroids.astype(np.float32),
+                    counts,
+                    g.fitness.inherited_states(r),
+                )
+            )
         report = EvalReport(
             robot_id=self.robot_ids[row],
             evaluation=int(self.evaluation[row]),
@@ -322,6 +369,7 @@ class AgentBatch:
             g.fitness.begin(r)
         self.step = 0
         self._pending = False
+        self._update_recording()
 
 
 @kernel("void(f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"

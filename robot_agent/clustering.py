@@ -71,7 +71,7 @@ def distances(points: np.ndarray, centroids: np.ndarray) -> np.ndarray:
 _U32 = 2.0**-24  # float32 unit roundoff
 
 
-def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_clusters, acc):
+def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_clusters, acc, joined):
     """One tick of every robot's epsilon-means; see `EpsilonMeans`. Returns the largest ``n``.
 
     For robot r: float32 squared distances to its ``n[r]`` centroids, from their float32
@@ -80,7 +80,8 @@ def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_cluster
     pairs within the float32 limit get their exact float64 distance (that of `norms`), and
     the nearest within ``epsilon[r]`` (the older on ties) gets one more count. With none,
     ``x[r]`` becomes centroid ``n[r]`` (the caller keeps a free slot); in a full table, it is
-    counted in the nearest of all, found by the same two passes.
+    counted in the nearest of all, found by the same two passes. ``joined[r]`` is the index
+    of the cluster ``x[r]`` joined (or started).
     """
     k, d = x.shape
     largest = 0
@@ -131,11 +132,13 @@ def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_cluster
             best = 0  # stays so only for a NaN vector: np.argmin's answer
         if best >= 0:
             counts[r, best] += 1
+            joined[r] = best
         else:
             for j in range(d):
                 centroids[r, m, j] = x[r, j]
                 filt[r, j, m] = x[r, j]
             counts[r, m] = 1
+            joined[r] = m
             m += 1
             n[r] = m
         largest = max(largest, m)
@@ -206,6 +209,7 @@ class EpsilonMeans:
         self._filter = np.zeros((n_robots, dim, cap), dtype=np.float32)  # [robot, j, cluster]
         self._scale = np.zeros(n_robots)  # the largest |coordinate| a robot has seen
         self._acc = np.empty(cap, dtype=np.float32)
+        self.joined = np.zeros(n_robots, dtype=np.int64)  # the cluster each robot's last x joined
         self._kernel = _compiled_search()
         self._shape = (n_robots, dim)
         # compiled (or loaded from numba's cache) now, not mid-run: a call on zero robots
@@ -215,7 +219,7 @@ class EpsilonMeans:
     def _args(self, x: np.ndarray) -> tuple:
         return (
             x, self.centroids, self._filter, self.counts, self.n, self.overflow, self._scale,
-            self.epsilon, self.max_clusters, self._acc,
+            self.epsilon, self.max_clusters, self._acc, self.joined,
         )  # fmt: skip
 
     @property
@@ -246,7 +250,7 @@ class EpsilonMeans:
         return self.centroids[row, :p].copy(), self.counts[row, :p].copy()
 
     def observe(self, x: np.ndarray) -> None:
-        """Assign one sensori-motor vector per robot, x (K, d)."""
+        """Assign one sensori-motor vector per robot, x (K, d); ``joined`` says to which."""
         if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.c_contiguous:
             x = np.ascontiguousarray(x, dtype=float)
         if not x.flags.writeable:  # a read-only array is another signature: another compile
@@ -255,7 +259,7 @@ class EpsilonMeans:
             raise ValueError(f"expected ({self.n_robots}, {self.dim}) vectors, got {x.shape}")
         largest = self._kernel(
             x, self.centroids, self._filter, self.counts, self.n, self.overflow, self._scale,
-            self.epsilon, self.max_clusters, self._acc,
+            self.epsilon, self.max_clusters, self._acc, self.joined,
         )  # fmt: skip
         if largest >= self.centroids.shape[1]:
             self._ensure(largest + 1)
@@ -293,6 +297,30 @@ def epsilon_means(
     centroid are computed for the rest. Returns (centroids, counts, overflow), identical to
     feeding the stream to `EpsilonMeans` one vector at a time.
     """
+    cents, cnt, overflow, _ = _epsilon_means(stream, epsilon, centroids, counts, max_clusters)
+    return cents, cnt, overflow
+
+
+def epsilon_labels(
+    stream: np.ndarray,
+    epsilon: float,
+    *,
+    centroids: np.ndarray | None = None,
+    counts: np.ndarray | None = None,
+    max_clusters: int = 1024,
+) -> np.ndarray:
+    """The index of the cluster each point of `stream` joined (or started), as `epsilon_means`
+    assigns them: what `EpsilonMeans.joined` says tick by tick."""
+    return _epsilon_means(stream, epsilon, centroids, counts, max_clusters)[3]
+
+
+def _epsilon_means(
+    stream: np.ndarray,
+    epsilon: float,
+    centroids: np.ndarray | None,
+    counts: np.ndarray | None,
+    max_clusters: int,
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     x = np.asarray(stream, dtype=float)
     d = x.shape[1]
     cents = [] if centroids is None else list(np.asarray(centroids, dtype=float))
@@ -317,12 +345,14 @@ def epsilon_means(
             break
         if len(cents) >= max_clusters:
             cnt[arg[stop]] += 1  # full: counted in the nearest, as EpsilonMeans does
+            assigned[stop] = arg[stop]
             overflow += 1
             start = stop + 1
             continue
         cents.append(x[stop].copy())
         cnt.append(1)
         new = len(cents) - 1
+        assigned[stop] = new
         rest = x[stop + 1 :]
         dn = distances(rest, np.broadcast_to(x[stop], (len(rest), 1, d)))[:, 0]
         closer = dn < best[stop + 1 :]
@@ -330,7 +360,7 @@ def epsilon_means(
         best[stop + 1 :][closer] = dn[closer]
         start = stop + 1
     out_c = np.array(cents).reshape(-1, d)
-    return out_c, np.array(cnt, dtype=np.int64), overflow
+    return out_c, np.array(cnt, dtype=np.int64), overflow, assigned
 
 
 class KMeans:

@@ -46,7 +46,7 @@ from swarm_protocol.keys import Keys, agent_id_of, check_id
 from swarm_protocol.messages import Act, EvalReport, Sense, SmsShare
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
-from swarm_protocol.served import setting
+from swarm_protocol.served import setting, sms_every
 
 log = logging.getLogger("robot_agent")
 LEASE_MS = 1000
@@ -107,6 +107,13 @@ class AgentNode:
             keys.act(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
         self._eval_pubs = {r: session.declare_publisher(keys.eval(r)) for r in ids}
+        # the sms of recorded evaluations, for the observer's recording (never re-sent: a
+        # lost one costs a picture, not a result)
+        self._cluster_pubs = (
+            {r: session.declare_publisher(keys.clusters(r)) for r in ids}
+            if agent.record_sms_every
+            else {}
+        )
         self._sense_sub = session.declare_subscriber(
             keys.sense(agent_id), zenoh.handlers.FifoChannel(256)
         )
@@ -322,6 +329,10 @@ class AgentNode:
                 self._checkpoint(reports, sense)
                 self._publish_outbox()
                 self._share(reports)
+            if self.agent.sms_traces:
+                for trace in self.agent.sms_traces:
+                    self._cluster_pubs[trace.robot_id].put(codec.encode(trace))
+                self.agent.sms_traces.clear()
             if act.done.all():
                 log.info(
                     "robots %s finished their %d evaluations",
@@ -410,6 +421,7 @@ def main(argv: list[str] | None = None) -> int:
             [robot_seed(run.seed, r) for r in ids],
             config=cfg,
             robot=robot,
+            record_sms_every=sms_every(tables),
         )
     except (SwarmError, ValueError, ConnectionError) as exc:
         print(f"robot_agent: {exc}", file=sys.stderr)

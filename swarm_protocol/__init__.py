@@ -6,4 +6,6 @@ msgpack codec, `config` loads frozen typed configs from TOML (unknown keys are e
 zenoh except `node`, the one place where sessions are opened.
 """
 
-PROTOCOL_VERSION = 2  # 2: a Sense's and an Act's numbers in one buffer each
+# 2: a Sense's and an Act's numbers in one buffer each; 3: what recordings show (rays in the
+# snapshots, paths in recorded traces, the sms of recorded evaluations)
+PROTOCOL_VERSION = 3

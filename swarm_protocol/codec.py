@@ -57,7 +57,7 @@ MAX_ROBOTS_PER_MESSAGE = 100_000
 # wire dtype -> (itself, its native-order twin), built once: dtype construction is not free
 _DTYPES = {
     name: (_np.dtype(name), _np.dtype(name).newbyteorder("="))
-    for name in ("<f8", "<i8", "<u2", "u1")
+    for name in ("<f8", "<f4", "<i8", "<u2", "u1")
 }
 _F8, _F8N = _DTYPES["<f8"]
 _I8, _I8N = _DTYPES["<i8"]
@@ -133,6 +133,19 @@ def encode(msg: object) -> bytes:
             "goal": msg.goal_reached,
             "path": msg.path_units,
         }
+        if msg.path_xy is not None:
+            d["path_xy"] = _arr(msg.path_xy, "<f4")
+    elif isinstance(msg, _m.SmsTrace):
+        d = {
+            "k": "clusters",
+            "robot": msg.robot_id,
+            "evaluation": msg.evaluation,
+            "clusters": _arr(msg.clusters, "<u2"),
+            "dim": int(msg.centroids.shape[1]) if msg.centroids.ndim == 2 else 0,
+            "centroids": _arr(msg.centroids, "<f4"),
+            "counts": _arr(msg.counts, "<i8"),
+            "inherited": int(msg.inherited),
+        }
     elif isinstance(msg, _m.SmsShare):
         d = {"k": "sms", "robot": msg.robot_id, "evaluation": msg.evaluation, "table": msg.table}
     elif isinstance(msg, _m.WorldSnapshot):
@@ -143,6 +156,8 @@ def encode(msg: object) -> bytes:
             "xy": _arr(msg.xy, "<f8"),
             "heading": _arr(msg.heading_rad, "<f8"),
         }
+        if msg.readings is not None:
+            d["readings"] = _arr(msg.readings, "<f4")
     elif isinstance(msg, _m.WorldStatus):
         d = {
             "k": "status",
@@ -154,6 +169,7 @@ def encode(msg: object) -> bytes:
             "drops": dict(msg.drops),
             "p50": msg.tick_ms_p50,
             "p99": msg.tick_ms_p99,
+            "epoch": msg.epoch,
         }
     elif isinstance(msg, _m.ObserverProgress):
         d = {"k": "progress", "rows": {int(r): int(n) for r, n in msg.rows.items()}}
@@ -367,6 +383,12 @@ def _trace(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.TraceM
     x, y, h = (_float({"e": e}, "e") for e in end)
     if not isinstance(d["goal"], bool):
         raise MessageError("bad-field", "goal must be a boolean")
+    path_xy = None
+    if "path_xy" in d:
+        raw = d["path_xy"]
+        if not isinstance(raw, bytes) or len(raw) % 8:
+            raise MessageError("wrong-shape", "path_xy must be float32 (x, y) pairs")
+        path_xy = _array(d, "path_xy", "<f4", (len(raw) // 8, 2))
     return _m.TraceMessage(
         _robot(d, rid),
         _int(d, "evaluation"),
@@ -378,6 +400,27 @@ def _trace(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.TraceM
         _float(d, "goal_distance"),
         d["goal"],
         _float(d, "path"),
+        path_xy,
+    )
+
+
+def _clusters(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.SmsTrace:
+    raw = d["clusters"]
+    if not isinstance(raw, bytes) or len(raw) % 2:
+        raise MessageError("wrong-shape", "clusters must be uint16 bytes")
+    clusters = _array(d, "clusters", "<u2", (len(raw) // 2,))
+    counts_raw = d["counts"]
+    if not isinstance(counts_raw, bytes) or len(counts_raw) % 8:
+        raise MessageError("wrong-shape", "counts must be int64 bytes")
+    p = len(counts_raw) // 8
+    counts = _array(d, "counts", "<i8", (p,))
+    dim = _int(d, "dim", 1, 4096)
+    centroids = _array(d, "centroids", "<f4", (p, dim))
+    inherited = _int(d, "inherited", 0, p)
+    if len(clusters) and int(clusters.max()) >= p:
+        raise MessageError("bad-field", f"a cluster index beyond the table's {p} states")
+    return _m.SmsTrace(
+        _robot(d, rid), _int(d, "evaluation"), clusters, centroids, counts, inherited
     )
 
 
@@ -390,8 +433,13 @@ def _sms(d: dict, rid: int | None, _rids: tuple[int, ...] | None) -> _m.SmsShare
 def _snapshot(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.WorldSnapshot:
     ids = _robots(d, None)
     k = len(ids)
+    readings = _array(d, "readings", "<f4", (k, 8)) if "readings" in d else None
     return _m.WorldSnapshot(
-        _int(d, "tick"), ids, _array(d, "xy", "<f8", (k, 2)), _array(d, "heading", "<f8", (k,))
+        _int(d, "tick"),
+        ids,
+        _array(d, "xy", "<f8", (k, 2)),
+        _array(d, "heading", "<f8", (k,)),
+        readings,
     )
 
 
@@ -412,6 +460,7 @@ def _status(d: dict, _rid: int | None, _rids: tuple[int, ...] | None) -> _m.Worl
         {str(k): v for k, v in drops.items()},
         _float(d, "p50"),
         _float(d, "p99"),
+        _int(d, "epoch"),
     )
 
 
@@ -439,6 +488,7 @@ _DECODERS = {
     "act": _act,
     "eval": _eval,
     "trace": _trace,
+    "clusters": _clusters,
     "sms": _sms,
     "snapshot": _snapshot,
     "status": _status,

@@ -10,6 +10,7 @@ key                                         from -> to          payload
 ``robot/<robot_id>/eval``                   agent -> observer   `EvalReport`
 ``robot/<robot_id>/trace``                  world -> observer   `Trace` of an evaluation
 ``robot/<robot_id>/sms``                    agent -> agents     `SmsShare` (discovery, swarm)
+``robot/<robot_id>/clusters``               agent -> observer   `SmsTrace` (recorded evaluations)
 ``world/status``                            world -> all        `WorldStatus` (every second)
 ``world/snapshot``                          world -> observer   `WorldSnapshot` (decimated)
 ``world/config``                            world (queryable)   `ServedConfig`: the run's config
@@ -95,6 +96,13 @@ class Keys:
 
     def sms(self, robot_id: int) -> str:
         return f"{self.root}/robot/{check_robot_id(robot_id)}/sms"
+
+    def clusters(self, robot_id: int) -> str:
+        return f"{self.root}/robot/{check_robot_id(robot_id)}/clusters"
+
+    @property
+    def all_clusters(self) -> str:
+        return f"{self.root}/robot/*/clusters"
 
     @property
     def all_evals(self) -> str:

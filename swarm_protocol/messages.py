@@ -98,6 +98,24 @@ class TraceMessage:
     goal_distance_units: float
     goal_reached: bool
     path_units: float
+    # (T, 2) float32: the robot's position after each step, only for the evaluations the
+    # recording shows on the trajectory (``[recording] sms_every``); None for the others
+    path_xy: np.ndarray | None = None
+    version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True)
+class SmsTrace:
+    """agent -> observer, at the end of a recorded evaluation (every ``[recording] sms_every``
+    evaluations) of a robot whose fitness clusters: which sensori-motor state each step
+    joined, and the robot's table of states after the evaluation."""
+
+    robot_id: int
+    evaluation: int
+    clusters: np.ndarray  # (T,) uint16: the index in the table of the state step t joined
+    centroids: np.ndarray  # (p, d) float32: the table's centroids
+    counts: np.ndarray  # (p,) int64: their visit counts after the evaluation
+    inherited: int  # the first `inherited` states came with the table (discovery), the rest new
     version: int = PROTOCOL_VERSION
 
 
@@ -119,6 +137,7 @@ class WorldSnapshot:
     robot_ids: tuple[int, ...]
     xy: np.ndarray  # (N, 2)
     heading_rad: np.ndarray  # (N,)
+    readings: np.ndarray | None = None  # (N, 8) what each robot's rays read at that tick
     version: int = PROTOCOL_VERSION
 
 
@@ -134,6 +153,7 @@ class WorldStatus:
     drops: dict[str, int]
     tick_ms_p50: float = 0.0  # duration of a tick (sense out to step done) over the last second
     tick_ms_p99: float = 0.0
+    epoch: int = 0  # random per world process: a new one says the world restarted
     version: int = PROTOCOL_VERSION
 
 

@@ -85,3 +85,17 @@ def setting(tables: dict[str, Any], table: str, key: str, given: Any, *, option:
     if value is None:
         raise ConfigError(f"give {option}: the run's config has no [{table}] {key}")
     return value
+
+
+SMS_EVERY = 10  # the default of [swarm] record_sms_every
+
+
+def sms_every(tables: dict[str, Any]) -> int:
+    """``[swarm] record_sms_every``: every how many evaluations a recording shows each robot's
+    trajectory coloured by the sensori-motor state of each step (0: never). The world, the
+    agents and the observer read it from the same served config, so they record the same
+    evaluations."""
+    value = tables.get("swarm", {}).get("record_sms_every", SMS_EVERY)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ConfigError(f"[swarm] record_sms_every must be an integer >= 0, got {value!r}")
+    return value

@@ -24,7 +24,7 @@ ALLOWED = {
     "observer": {"swarm_protocol", "world_server"},
     "experiments": {"swarm_protocol", "world_server", "robot_agent", "observer"},
     "analysis": {"swarm_protocol", "world_server", "observer", "experiments"},
-    "operations": {"swarm_protocol", "world_server", "robot_agent", "experiments"},
+    "operations": {"swarm_protocol", "world_server", "robot_agent", "observer", "experiments"},
     "benchmarks": {
         "swarm_protocol", "world_server", "robot_agent", "observer", "experiments", "operations",
     },

@@ -60,6 +60,7 @@ class WorldLoop:
         goal_radius_units: float,
         hold_commands: bool = False,
         tick: int = 0,
+        record_paths: bool = False,
     ) -> None:
         if protocol not in ("paper", "embodied"):
             raise ValueError(f"protocol must be 'paper' or 'embodied', got {protocol!r}")
@@ -70,6 +71,8 @@ class WorldLoop:
         self.protocol = protocol
         self.hold_commands = hold_commands
         self.tracker = VisitTracker(world.arena, 0, goal_radius_units=goal_radius_units)
+        if record_paths:  # every trace carries the robot's path (recordings draw on it)
+            self.tracker.record_paths(steps)
         self.tick = tick
         n = 0
         self.readings = np.ones((n, 8))

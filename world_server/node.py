@@ -40,6 +40,7 @@ from swarm_protocol.messages import (
 )
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
+from swarm_protocol.served import sms_every
 from world_server.clock import ActIn, Clock, Joined, Left, Timer
 from world_server.loop import Ended
 from world_server.shards import Shards
@@ -75,6 +76,7 @@ class WorldNode:
         start_timeout_s: float = 60.0,
         own_shard_robots: int = OWN_SHARD_ROBOTS,
         grants: Grants | None = None,
+        sms_every: int = 0,
     ) -> None:
         """`world`: the shared arena's World, or in an isolated arena the empty World whose
         settings the shards' Worlds copy. With `grants`, an agent joins only with robots it
@@ -83,8 +85,10 @@ class WorldNode:
         self.clock_name = clock
         self.grants = grants
         self.snapshot_every = snapshot_every
+        self.sms_every = sms_every  # the traces of these evaluations carry the robot's path
         self.drops = Drops(log)
         now = time.monotonic()
+        self.epoch = int.from_bytes(os.urandom(5), "little") << 16
         self.clock = Clock(
             clock=clock,
             arena_mode=world.mode,
@@ -95,7 +99,7 @@ class WorldNode:
             start_timeout_s=start_timeout_s,
             # a random epoch per world process: the incarnation a Sense carries changes
             # whenever this world (or a restarted one) places an agent's robots
-            epoch=int.from_bytes(os.urandom(5), "little") << 16,
+            epoch=self.epoch,
             drops=self.drops,
             now=now,
         )
@@ -110,6 +114,7 @@ class WorldNode:
             on_ticked=self._ticked,
             on_joined=self._declare_sense,
             on_left=lambda agent_id: self._sense_pubs.pop(agent_id).undeclare(),
+            record_paths=sms_every > 0,
         )
         self._sense_pubs: dict[str, zenoh.Publisher] = {}
         self.outbox: Outbox[bytes] = Outbox(PENDING_TRACES)
@@ -227,9 +232,11 @@ class WorldNode:
     # -- what the observer gets -----------------------------------------------------------------
     def _publish_trace(self, e: Ended) -> None:
         t = e.trace
+        recorded = self.sms_every and e.evaluation % self.sms_every == 0
         msg = TraceMessage(
             e.robot_id, e.evaluation, e.tick, t.fine_cells, t.fine_steps, t.end_xy,
             t.end_heading_rad, t.goal_distance_units, t.goal_reached, t.path_units,
+            t.path_xy if recorded else None,
         )  # fmt: skip
         payload = codec.encode(msg)
         self._trace_pub(e.robot_id).put(payload)
@@ -253,9 +260,10 @@ class WorldNode:
         """Every robot's pose after the step of `tick`. Called as the barrier passes `tick`,
         before any shard steps further: every shard's last step is `tick` (or, for one nobody
         steps, its robots stood still since)."""
-        ids, xy, heading = self.shards.poses()
+        ids, xy, heading, readings = self.shards.poses()
         if ids:
-            self._snapshot_pub.put(codec.encode(WorldSnapshot(tick, ids, xy, heading)))
+            snapshot = WorldSnapshot(tick, ids, xy, heading, readings)
+            self._snapshot_pub.put(codec.encode(snapshot))
 
     def _each_second(self, now: float) -> None:
         """The status, and again the traces the observer has long left unconfirmed."""
@@ -284,6 +292,7 @@ class WorldNode:
             dict(self.drops.counts),
             float(p50),
             float(p99),
+            self.epoch,
         )
         self._status_pub.put(codec.encode(status))
 
@@ -352,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         if clock not in ("lockstep", "realtime"):
             raise ConfigError(f"{args.config} [swarm] clock: {clock!r} is not lockstep/realtime")
         send_position = args.send_position or bool(swarm.get("send_position", False))
+        record_sms_every = sms_every(tables)
         # what the world serves to the other nodes: its file, with the command line's
         # overrides (a file given as is to another node then agrees with it)
         tables = {**tables, "world": {**tables.get("world", {})}, "swarm": {**swarm}}
@@ -394,6 +404,7 @@ def main(argv: list[str] | None = None) -> int:
             start_timeout_s=args.start_timeout,
             own_shard_robots=args.own_shard_robots,
             grants=grants,
+            sms_every=record_sms_every,
         )
 
         def stop(signum: int, frame: object) -> None:

@@ -234,7 +234,11 @@ def _cast_kernel(
         c, s = heading[i, 0], heading[i, 1]  # turning back is multiplying by (c, -s)
         for j in range(n_rays):
             out[i, j] = np.inf
-        cell = int((zx - x0) * inv_cell) + int((zy - y0) * inv_cell) * cols
+        # clamped to the index: a robot outside the arena (placed there by a bad act) reads
+        # the walls of the nearest cell instead of reading past the index's end
+        col = min(max(int((zx - x0) * inv_cell), 0), cols - 1)
+        row = min(max(int((zy - y0) * inv_cell), 0), index.shape[0] // cols - 1)
+        cell = col + row * cols
         for k in range(index[cell, 0], index[cell, 0] + index[cell, 1]):
             w = flat[k]
             dr, di = params[w, 0] - zx, params[w, 1] - zy  # A - z

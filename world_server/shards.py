@@ -45,6 +45,7 @@ class Shards:
         on_ticked: Callable[[int], None] = lambda tick: None,
         on_joined: Callable[[str], None] = lambda agent_id: None,
         on_left: Callable[[str], None] = lambda agent_id: None,
+        record_paths: bool = False,
     ) -> None:
         """`world`: the shared arena's World, or in an isolated arena the empty World whose
         settings the shards' Worlds copy."""
@@ -53,6 +54,7 @@ class Shards:
         self.hold_commands, self.send_position = hold_commands, send_position
         self.on_sense, self.on_ended, self.on_ticked = on_sense, on_ended, on_ticked
         self.on_joined, self.on_left = on_joined, on_left
+        self.record_paths = record_paths
         self.loops: dict[int, WorldLoop] = {}
         if world.mode == "shared":
             self.loops[SHARED] = self._loop(world)
@@ -73,6 +75,7 @@ class Shards:
             protocol=self.run.protocol,
             goal_radius_units=self.goal_radius_units,
             hold_commands=self.hold_commands,
+            record_paths=self.record_paths,
         )
 
     def carry_out(self, commands: list) -> None:
@@ -113,19 +116,22 @@ class Shards:
         )  # fmt: skip
         self.on_sense(c.agent_id, sense)
 
-    def poses(self) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
-        """Every robot's id, position and heading, in robot-id order."""
-        ids, xy, heading = [], [], []
+    def poses(self) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
+        """Every robot's id, position, heading and the readings it senses next (N, 8), in
+        robot-id order."""
+        ids, xy, heading, readings = [], [], [], []
         for h in self.hosted.values():
-            world = self.loops[h.shard].world
+            loop = self.loops[h.shard]
             ids.extend(h.robot_ids)
-            xy.append(world.xy[h.slots])
-            heading.append(world.heading_rad[h.slots])
+            xy.append(loop.world.xy[h.slots])
+            heading.append(loop.world.heading_rad[h.slots])
+            readings.append(loop.readings[h.slots])
         if not ids:
-            return (), np.zeros((0, 2)), np.zeros(0)
+            return (), np.zeros((0, 2)), np.zeros(0), np.zeros((0, 8))
         order = np.argsort(ids, kind="stable")
         return (
             tuple(int(ids[i]) for i in order),
             np.concatenate(xy)[order],
             np.concatenate(heading)[order],
+            np.concatenate(readings)[order],
         )

@@ -32,6 +32,7 @@ class Trace:
     goal_distance_units: float  # closest approach of the robot's centre to the goal point
     goal_reached: bool  # came within the goal radius
     path_units: float  # distance travelled: the sum of |translation achieved| over the steps
+    path_xy: np.ndarray | None = None  # (T, 2) float32 positions after each step, if recorded
 
 
 class VisitTracker:
@@ -53,7 +54,16 @@ class VisitTracker:
              self.goal[0], self.goal[1]]
         )  # fmt: skip
         self._record = _record()  # compiled (or loaded) now, before the first tick
+        self._paths: np.ndarray | None = None  # (capacity, steps, 2) float32, if recorded
+        self._path_n = np.zeros(0, dtype=np.int64)
         self.resize(capacity)
+
+    def record_paths(self, steps: int) -> None:
+        """Keep every robot's positions of its current evaluation (up to `steps`), so that
+        each `Trace` carries its path (what a recording draws the sms on)."""
+        self._paths = np.zeros((len(self._best_d2), steps, 2), dtype=np.float32)
+        self._path_n = np.zeros(len(self._best_d2), dtype=np.int64)
+        self._record_path = _record_path()
 
     def resize(self, capacity: int) -> None:
         grow = capacity - len(self._best_d2)
@@ -63,6 +73,12 @@ class VisitTracker:
             )
             self._best_d2 = np.concatenate([self._best_d2, np.full(grow, np.inf)])
             self._path = np.concatenate([self._path, np.zeros(grow)])
+            if self._paths is not None:
+                steps = self._paths.shape[1]
+                self._paths = np.concatenate(
+                    [self._paths, np.zeros((grow, steps, 2), dtype=np.float32)]
+                )
+                self._path_n = np.concatenate([self._path_n, np.zeros(grow, dtype=np.int64)])
 
     def record(self, xy: np.ndarray, translation_units: np.ndarray) -> None:
         """Count a step in the cell of every robot's position (N, 2) after a step, and add the
@@ -73,6 +89,8 @@ class VisitTracker:
             np.ascontiguousarray(translation_units, dtype=np.float64),
             self._geometry, self._steps, self._best_d2, self._path,
         )  # fmt: skip
+        if self._paths is not None:
+            self._record_path(np.ascontiguousarray(xy, dtype=np.float64), self._paths, self._path_n)
 
     def finish(self, row: int, xy: np.ndarray, heading_rad: float) -> Trace:
         """Close robot `row`'s evaluation (its last pose given) and start a fresh record."""
@@ -80,17 +98,22 @@ class VisitTracker:
         steps = self._steps[row, cells]
         dist = float(np.sqrt(self._best_d2[row]))
         path = float(self._path[row])
+        path_xy = None
+        if self._paths is not None:
+            path_xy = self._paths[row, : self._path_n[row]].copy()
         self.clear(row)
         end = (float(xy[0]), float(xy[1]))
         return Trace(
             cells.astype(np.uint16), steps, end, float(heading_rad), dist,
-            dist <= self.goal_radius, path,
+            dist <= self.goal_radius, path, path_xy,
         )  # fmt: skip
 
     def clear(self, row: int) -> None:
         self._steps[row] = 0
         self._best_d2[row] = np.inf
         self._path[row] = 0.0
+        if self._paths is not None:
+            self._path_n[row] = 0
 
 
 @kernel("void(f8[:, ::1], f8[::1], f8[::1], u2[:, ::1], f8[::1], f8[::1])")
@@ -115,6 +138,17 @@ def _record(xy, translation, geometry, steps, best_d2, path):
         if d2 < best_d2[i]:
             best_d2[i] = d2
         path[i] += abs(translation[i])
+
+
+@kernel("void(f8[:, ::1], f4[:, :, ::1], i8[::1])")
+def _record_path(xy, paths, count):
+    """Append each robot's position to its path (rows not finite, or full, skipped)."""
+    for i in range(xy.shape[0]):
+        n = count[i]
+        if n < paths.shape[1] and np.isfinite(xy[i, 0]) and np.isfinite(xy[i, 1]):
+            paths[i, n, 0] = xy[i, 0]
+            paths[i, n, 1] = xy[i, 1]
+            count[i] = n + 1
 
 
 def coarsen(fine_cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:

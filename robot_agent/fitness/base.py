@@ -122,6 +122,11 @@ class Fitness(ABC):
         """Sensori-motor states of the last evaluation, for fitnesses that cluster."""
         return None
 
+    def inherited_states(self, row: int) -> int:
+        """How many of the states in the robot's table after its last evaluation came with
+        the table it started from (they come first); the others are new."""
+        return 0
+
     def get_state(self, row: int) -> dict[str, Any]:
         return {}
 

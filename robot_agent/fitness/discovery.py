@@ -131,6 +131,9 @@ class DiscoveryFitness(Fitness):
     def sms_count(self, row: int) -> int | None:
         return self._sms_count[row]
 
+    def inherited_states(self, row: int) -> int:
+        return len(self._start_counts[row])
+
     def get_state(self, row: int) -> dict[str, Any]:
         return {
             "table": self.tables[row].to_bytes(),

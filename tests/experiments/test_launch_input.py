@@ -29,6 +29,18 @@ def test_an_unknown_config_key_is_refused_naming_it(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_negative_sms_recording_period_is_refused_naming_the_key(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["swarm", "2", "--record-sms-every", "-1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "record_sms_every must be an integer >= 0, got -1" in err
+    assert not out.exists()
+    cfg = tmp_path / "config.toml"  # the same from a config file's [swarm] table
+    cfg.write_text('[swarm]\nrecord_sms_every = "often"\n')
+    assert main(["swarm", "2", "--config", str(cfg), "--out", str(out)]) == 2
+    assert "record_sms_every must be an integer >= 0, got 'often'" in capsys.readouterr().err
+
+
 def test_a_missing_secure_directory_is_refused_saying_how_to_make_one(tmp_path, capsys):
     code = main(["swarm", "2", "--secure", str(tmp_path / "nope"), "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err

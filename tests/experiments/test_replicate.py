@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from observer.results import COLUMNS
@@ -148,3 +149,28 @@ def test_report_writes_table1_claims_model_and_figures(small_run):
 def test_report_of_a_directory_without_runs_is_a_clear_error(tmp_path):
     proc = report(tmp_path, check=False, timeout=120)
     assert proc.returncode == 2 and "not a run directory" in proc.stderr
+
+
+def test_a_recorded_replicate_gives_the_same_results_and_a_recording_per_run(small_run, tmp_path):
+    from tests import rrd
+
+    rec = tmp_path / "recorded"
+    replicate(rec, "--arenas", "hard", "--fitnesses", "curiosity,displacement", "--record")
+    for fitness in ("curiosity", "displacement"):
+        for run in (0, 1):
+            d = f"hard/{fitness}/run-{run:02d}"
+            for name in ("evaluations.csv", "visits.bin", "visits.steps"):  # results unchanged
+                assert (rec / d / name).read_bytes() == (small_run / d / name).read_bytes()
+            path = rec / d / "recording.rrd"
+            views = {v["origin"] for v in rrd.views(path)}
+            assert {"arena", "fitness", "sigma", "sms_count", "restarts", "events"} <= views
+            fitness_rows = rrd.rows(path, f"fitness/{run}", "Scalars:scalars")
+            assert len(fitness_rows) == 20  # one a evaluation
+            best = rrd.points(path, "arena/best")
+            assert best and all(xy.shape == (300, 2) for xy, _ in best)  # a point a step
+            if fitness == "curiosity":  # coloured by the cluster each step joined
+                counts = rrd.rows(path, f"clusters/{run}/new", "BarChart:values")[-1][0]
+                last = np.bincount(best[-1][1], minlength=len(counts["buffer"]))
+                assert last.tolist() == counts["buffer"]
+    index = report(rec).stdout and (rec / "report/index.md").read_text()
+    assert "## Recordings" in index and "(../hard/curiosity/run-00/recording.rrd)" in index

@@ -52,7 +52,7 @@ def test_each_agent_may_declare_exactly_its_own_token():
     assert rules["agent-3-token"]["key_exprs"] == ["swarm/*/alive/agent/agent-3/3,4,5"]
     assert rules["agent-3-publish"]["key_exprs"] == [
         "swarm/*/agent/agent-3/act",
-        *(f"swarm/*/robot/{r}/{k}" for r in (3, 4, 5) for k in ("eval", "sms")),
+        *(f"swarm/*/robot/{r}/{k}" for r in (3, 4, 5) for k in ("eval", "sms", "clusters")),
     ]
     assert acl["default_permission"] == "deny"
     policies = {p["id"]: p["rules"] for p in acl["policies"]}

@@ -12,6 +12,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from swarm_protocol import codec
+from tests import rrd
 from tests.integration.conftest import ROOT, checkpoint, children, rows, wait_for
 
 pytestmark = pytest.mark.integration
@@ -46,6 +47,8 @@ def test_world_killed_and_restarted_the_run_goes_on(launched):
     _exactly_once(out, 3, 6)  # none lost, none counted twice
     _csv_is_whole(out)
     assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
+    events = [t[0] for t in rrd.rows(out / "recording.rrd", "events", "TextLog:text")]
+    assert any(e.startswith("the world restarted") for e in events)  # in the recording's log
     agent_log = (out / "logs/agent-0.log").read_text()
     assert "evaluations restart from evaluation" in agent_log  # the cut-short one is redone
 
@@ -66,7 +69,9 @@ def test_observer_killed_and_restarted_continues_its_files(launched):
         assert "/arena/walls" in entities  # each file opens on its own, with the arena
     # the restarted observer's recording starts with the series of the rows it already had
     series = sum(
-        c.num_rows for c in RrdReader(str(second)).stream() if c.entity_path.endswith("/fitness")
+        c.num_rows
+        for c in RrdReader(str(second)).stream()
+        if c.entity_path.startswith("/fitness/") and not c.is_static
     )
     assert series == 18
 

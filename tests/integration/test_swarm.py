@@ -76,8 +76,8 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         # all three from the first tick; fewer only as finished agents leave at the end
         assert counts["/arena/robots"] > 10 and max(robots_per_row) == 3
         for r in range(3):
-            assert counts[f"/robots/{r}/fitness"] == 2
-            assert counts[f"/robots/{r}/sigma"] == 2
+            assert counts[f"/fitness/{r}"] == 2
+            assert counts[f"/sigma/{r}"] == 2
         assert counts["/arena/heatmap"] >= 1
     finally:
         end_processes(out, None)

@@ -17,7 +17,7 @@ from swarm_protocol.errors import ArenaError, ConfigError, MessageError
 from swarm_protocol.keys import MAX_ROBOT_ID, Keys
 from world_server.arena import parse_arena
 
-KINDS = ("sense", "act", "eval", "trace", "sms", "snapshot", "status")
+KINDS = ("sense", "act", "eval", "trace", "clusters", "sms", "snapshot", "status")
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 msgpack_values = st.recursive(
@@ -59,9 +59,20 @@ def _valid(kind):
             30.0,
             False,
             100.0,
+            np.arange(10, dtype=np.float32).reshape(5, 2),  # a recorded evaluation's path
+        ),
+        "clusters": m.SmsTrace(
+            3,
+            10,
+            np.array([0, 1, 1, 2, 0], dtype=np.uint16),
+            np.arange(30, dtype=np.float32).reshape(3, 10) / 30,
+            np.array([4, 2, 1], dtype=np.int64),
+            1,
         ),
         "sms": m.SmsShare(3, 1, b"table"),
-        "snapshot": m.WorldSnapshot(7, ids, np.zeros((k, 2)), np.zeros(k)),
+        "snapshot": m.WorldSnapshot(
+            7, ids, np.zeros((k, 2)), np.zeros(k), np.full((k, 8), 0.25, np.float32)
+        ),
         "status": m.WorldStatus(7, ids, ("agent-3",), 50.0, "lockstep", {"undecodable": 2}),
     }[kind]
 
@@ -77,7 +88,7 @@ def test_valid_messages_round_trip(kind):
     back = codec.decode(
         codec.encode(msg),
         kind,
-        robot_id=3 if kind in ("eval", "trace", "sms") else None,
+        robot_id=3 if kind in ("eval", "trace", "clusters", "sms") else None,
         robot_ids=(3, 4) if kind in ("sense", "act") else None,
     )
     assert type(back) is type(msg)
@@ -120,6 +131,12 @@ def test_random_msgpack_structures_are_refused_cleanly(kind, obj):
             "end",
             "xy",
             "drops",
+            "clusters",
+            "counts",
+            "centroids",
+            "dim",
+            "inherited",
+            "path_xy",
             "v",
             "k",
         ]
@@ -151,6 +168,32 @@ def test_non_finite_numbers_are_refused(bad):
     with pytest.raises(MessageError) as err:
         codec.decode(payload, "act", robot_ids=(3, 4))
     assert err.value.kind == "non-finite"
+
+
+def test_the_optional_parts_of_traces_and_snapshots_may_be_absent():
+    trace = m.TraceMessage(3, 1, 7, np.zeros(0, np.uint16), np.zeros(0, np.uint16), (1.0, 2.0),
+                           0.5, 30.0, False, 100.0)  # fmt: skip
+    assert codec.decode(codec.encode(trace), "trace", robot_id=3).path_xy is None
+    snap = m.WorldSnapshot(7, (3,), np.zeros((1, 2)), np.zeros(1))
+    assert codec.decode(codec.encode(snap), "snapshot").readings is None
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"clusters": np.array([0, 3], "<u2").tobytes()},  # beyond the table's 3 states
+        {"inherited": 4},  # more inherited states than the table holds
+        {"counts": np.array([1, 2], "<i8").tobytes()},  # 2 counts for 3 centroids
+        {"centroids": np.zeros(29, "<f4").tobytes()},
+        {"clusters": b"\x00"},  # half a uint16
+        {"robot": 4},  # another robot's sms on robot 3's key
+    ],
+)
+def test_a_malformed_sms_trace_is_refused(change):
+    d = codec.unpackb(codec.encode(_valid("clusters")))
+    d.update(change)
+    with pytest.raises(MessageError):
+        codec.decode(codec.packb(d), "clusters", robot_id=3)
 
 
 def test_huge_finite_numbers_pass_although_their_sum_overflows():

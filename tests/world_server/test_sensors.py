@@ -163,3 +163,19 @@ def test_the_compiled_cast_equals_the_numpy_cast_it_replaced():
         assert (got < 1).mean() > 0.3
         alone = np.array([cast_rays(crowd[[k]], vc[[k]], LAYOUT, index)[0] for k in range(5)])
         assert np.array_equal(alone, cast_rays(crowd, vc, LAYOUT, index)[:5])  # batch-free
+
+
+def test_a_robot_outside_the_arena_reads_without_reading_past_the_wall_index():
+    """Placed outside the maze (a bad act's place): the cast looks up the nearest cell of its
+    wall index; it used to index past its end (a crash of the world)."""
+    world = World(load_arena("hard"), mode="isolated")
+    for _ in range(4):
+        world.add_robot(start_slot=0)
+    far = np.array([[-500.0, 40.0], [40.0, 9000.0], [1e6, -1e6], [100.0, 100.0]])
+    world.place(np.arange(4), far, np.zeros(4))
+    readings = world.sense()
+    assert np.isfinite(readings).all() and ((readings >= 0) & (readings <= 1)).all()
+    inside = World(load_arena("hard"), mode="isolated")
+    inside.add_robot(start_slot=0)
+    inside.place(np.arange(1), far[3:], np.zeros(1))
+    assert np.array_equal(inside.sense()[0], readings[3])  # the others change nothing
