@@ -320,9 +320,10 @@ def sms_recording_rows(quick: bool) -> Iterator[dict]:
 
 def replicate_recording_rows(quick: bool) -> Iterator[dict]:
     """What ``replicate --record`` costs an in-process batch: the wall time of 4 runs of each
-    fitness (16 robots stepped together, as a replicate worker steps its runs), 10 evaluations
-    of 2000 steps, without and with the recordings (set-up and closing included)."""
-    steps, evaluations = (200, 5) if quick else (2000, 10)
+    fitness (16 robots stepped together, as a replicate worker steps its runs), 50 evaluations
+    of 2000 steps, without and with the recordings (set-up and closing included: a short run
+    pays them, and most new bests come early, so the share falls as runs grow)."""
+    steps, evaluations = (200, 5) if quick else (2000, 50)
     fitnesses = list(FITNESS_NAMES)
     _run_arena_s(fitnesses, 1, 100, 1, record=True)  # warm-up: imports, kernels, rerun
     plain = min(_run_arena_s(fitnesses, 4, steps, evaluations) for _ in range(2))

@@ -160,17 +160,13 @@ class ObserverNode:
     def _resume(self, robot_id: int) -> None:
         table = self._table(robot_id)
         data = table.read_table()
-        for i, evaluation in enumerate(data["evaluation"].astype(int)):
-            self.written.add((robot_id, int(evaluation)))
-            self.recorder.log_evaluation(
-                robot_id=robot_id,
-                evaluation=int(evaluation),
-                tick=int(data["tick"][i]),
-                fitness=float(data["fitness"][i]),
-                sigma=float(data["sigma"][i]),
-                sms_count=int(data["sms_count"][i]),
-                restarts=int(data["restarts"][i]),
-            )
+        evaluations = data["evaluation"].astype(np.int64)
+        self.written.update((robot_id, int(e)) for e in evaluations)
+        if len(evaluations):  # as columns: one call a series, however many rows
+            values = {k: data[k] for k in ("fitness", "sigma", "restarts")}
+            if (data["sms_count"] >= 0).all():
+                values["sms_count"] = data["sms_count"]
+            self.recorder.log_series(robot_id, evaluations, data["tick"], values)
         for cells in table.read_visits():
             self.recorder.add_visits(coarsen(cells, self.fine, self.grid))
         self._advance_prefix(robot_id)
