@@ -78,15 +78,6 @@ def run_arena(
     fine, metric = arena.grid(FINE_CELL_UNITS), arena.grid(cfg.metrics.cell_sides[0])
     files = [RunFiles(j.directory(root)) for j in jobs]
     embodied = cfg.run.protocol == "embodied"
-    for row, f in enumerate(files):
-        done, state = f.resume()
-        if state is not None:
-            saved = codec.unpackb(state)
-            agent.set_state(row, saved["agent"])
-            if embodied and saved.get("pose") is not None:
-                loop.place(slots[[row]], np.array([saved["pose"]]))
-        if progress is not None:
-            progress(jobs[row], done, done * steps)
     recordings = []
     if record:
         from observer.recorder import RunRecording  # rerun, only for a recorded experiment
@@ -103,6 +94,18 @@ def run_arena(
             )
             for j in jobs
         ]
+    for row, f in enumerate(files):
+        done, state = f.resume()
+        if recordings and done:
+            cells = [coarsen(c, fine, metric) for c in f.table.read_visits()[:done]]
+            recordings[row].resume(f.table.read_table(), cells)
+        if state is not None:
+            saved = codec.unpackb(state)
+            agent.set_state(row, saved["agent"])
+            if embodied and saved.get("pose") is not None:
+                loop.place(slots[[row]], np.array([saved["pose"]]))
+        if progress is not None:
+            progress(jobs[row], done, done * steps)
     pairs = Pairs()
     try:
         sense = loop.sense(slots, ids, tick=loop.tick, position=True)

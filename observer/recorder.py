@@ -394,6 +394,7 @@ class RunRecording:
         sensors: SensorConfig | None = None,
         heat_every: int = 100,
     ) -> None:
+        Path(directory).mkdir(parents=True, exist_ok=True)
         path, n = Path(directory) / "recording.rrd", 1
         while path.exists():
             n += 1
@@ -440,6 +441,27 @@ class RunRecording:
                 rec.rec.set_time("tick", sequence=int(tick))
                 rec.rec.log("arena/best", rr.Points2D(path_xy, radii=1.5, colors=[70, 130, 220]))
             rec.log_event(f"evaluation {evaluation}: a new best, fitness {fitness:.6g}", tick=tick)
+
+    def resume(self, table: dict, cells: list[np.ndarray]) -> None:
+        """A resumed run's new recording starts with the series and heat map of the rows its
+        run directory already holds (`table`: evaluations.csv as columns; `cells`: each
+        evaluation's visited cells on the metric grid), as a restarted observer's does."""
+        evaluations = np.asarray(table["evaluation"], dtype=np.int64)
+        if not len(evaluations):
+            return
+        values = {k: np.asarray(table[k], float) for k in ("fitness", "sigma", "restarts")}
+        if (np.asarray(table["sms_count"]) >= 0).all():
+            values["sms_count"] = np.asarray(table["sms_count"], float)
+        ticks = (evaluations + 1) * self.steps
+        self.recorder.log_series(self.run, evaluations, ticks, values)
+        self.best = float(np.max(values["fitness"]))  # a better one is the next new best
+        for c in cells:
+            self.recorder.add_visits(c)
+        self.recorder.log_heatmap(int(ticks[-1]), evaluation=int(evaluations[-1]))
+        self._last = (int(evaluations[-1]), int(ticks[-1]))
+        self.recorder.log_event(
+            f"resumed after evaluation {int(evaluations[-1])}", tick=int(ticks[-1])
+        )
 
     def _flush(self) -> None:
         """The series of the evaluations since the last flush, and the heat map."""

@@ -188,3 +188,28 @@ def test_an_agent_records_nothing_unless_asked(tmp_path):
     for tick in range(21):
         act, _ = agent.act(Sense(tick, (0,), np.full((1, 8), 0.7), np.zeros(1), np.zeros(1)))
     assert act.done.all() and agent.sms_traces == []
+
+
+def test_a_resumed_recorded_run_records_its_whole_story_into_a_new_file(tmp_path):
+    from experiments.config import ExperimentConfig
+    from experiments.runner import Job, run_arena
+
+    jobs = [Job("hard", "curiosity", 0)]
+    cfg = ExperimentConfig().replace("run", evaluations=5, steps=60)
+
+    def interrupt(job, evaluations, steps):
+        if evaluations == 3:
+            raise KeyboardInterrupt  # Ctrl-C after the third evaluation's checkpoint
+
+    with pytest.raises(KeyboardInterrupt):
+        run_arena(jobs, cfg, tmp_path, record=True, progress=interrupt)
+    run_arena(jobs, cfg, tmp_path, record=True)  # resumed from that checkpoint
+    d = tmp_path / "hard/curiosity/run-00"
+    one, two = d / "recording.rrd", d / "recording-2.rrd"
+    assert len(rrd.rows(one, "fitness/0", "Scalars:scalars")) == 3
+    again = rrd.rows(two, "fitness/0", "Scalars:scalars")
+    table = np.loadtxt(d / "evaluations.csv", delimiter=",", skiprows=1, usecols=[1])
+    # the 3 rows it had, then the 2 it ran: every fitness of the run's table
+    assert sorted(v[0] for v in again) == sorted(table.tolist()) and len(table) == 5
+    events = [t[0] for t in rrd.rows(two, "events", "TextLog:text")]
+    assert "resumed after evaluation 2" in events
