@@ -41,6 +41,7 @@ Poses arrive decimated by the world (``--snapshot-every``) and are decimated aga
 from __future__ import annotations
 
 import colorsys
+import logging
 import time
 import uuid
 from collections import deque
@@ -67,6 +68,7 @@ EVENTS_VIEW = "Events"
 STATES_VIEW = "States (visits)"
 CENTROIDS_VIEW = "States (centroids)"
 _GOLDEN = 0.618033988749895
+log = logging.getLogger("observer.recorder")
 
 
 def hue_color(index: int) -> tuple[int, int, int]:
@@ -138,6 +140,7 @@ class Recorder:
         """Record into `path`; with `viewer_url` (a viewer's ``rerun+http://HOST:PORT/proxy``)
         stream to that viewer too."""
         self.path = Path(path)
+        self.viewer_url = viewer_url
         self.grid = grid
         self.pose_every = max(1, pose_every)
         self.trail_length = trail_length
@@ -368,10 +371,21 @@ class Recorder:
         self.rec.log("arena/heatmap", rr.Image(grey, color_model="L", opacity=0.6, draw_order=-1.0))
 
     def flush(self) -> None:
-        self.rec.flush()
+        """Push what is logged to the file. With a viewer attached the flush is only started:
+        a blocking one raises when the viewer cannot be reached (closed by its user, say),
+        and the run must go on regardless, into its file."""
+        if self.viewer_url:
+            self.rec.flush(timeout_sec=0.0)
+        else:
+            self.rec.flush()
 
     def close(self) -> None:
-        self.rec.flush()
+        try:
+            self.rec.flush(timeout_sec=2.0 if self.viewer_url else 1e38)
+        except RuntimeError as err:  # the viewer's sink; the file sink has what was logged
+            log.warning(
+                "the viewer at %s did not get the whole recording: %s", self.viewer_url, err
+            )
         self.rec.disconnect()
 
 

@@ -47,6 +47,8 @@ EXTRA_TABLES = ("swarm", "meta")
 # once every agent has finished (they wait --observer-wait for the observer's word first),
 # how long the observer still gets to write its last rows before the run ends INCOMPLETE
 OBSERVER_GRACE_S = 15.0
+# and, every row written, how long it gets to close its files and its viewer's stream
+OBSERVER_CLOSE_S = 120.0
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -563,9 +565,12 @@ def supervise(
                     f"{robots} robots joined within {args.startup_timeout} s"
                 )
             if agents and all(a.finished for a in agents) and observer.alive:
-                # the agents gave up waiting for the observer: rows are missing for good
+                # the agents gave up waiting for the observer: rows are missing for good (or,
+                # all written, it is closing its files: a viewer it streams to may hold it up)
                 agents_done_at = agents_done_at or time.monotonic()
-                if time.monotonic() - agents_done_at > OBSERVER_GRACE_S:
+                written = bar.done >= robots * evaluations
+                grace = OBSERVER_CLOSE_S if written else OBSERVER_GRACE_S
+                if time.monotonic() - agents_done_at > grace:
                     raise RuntimeError(
                         f"every agent finished, but the observer has reported only "
                         f"{bar.done} of {robots * evaluations} evaluations; see {observer.log}"

@@ -213,3 +213,17 @@ def test_a_resumed_recorded_run_records_its_whole_story_into_a_new_file(tmp_path
     assert sorted(v[0] for v in again) == sorted(table.tolist()) and len(table) == 5
     events = [t[0] for t in rrd.rows(two, "events", "TextLog:text")]
     assert "resumed after evaluation 2" in events
+
+
+def test_a_viewer_that_cannot_be_reached_costs_the_recording_nothing(tmp_path):
+    """A closed viewer (or a wrong --viewer-url): the observer's periodic flush and its close
+    must not raise, and the file holds every row."""
+    from operations.processes import free_port
+
+    path = tmp_path / "r.rrd"
+    _, rec = _recorder(path, viewer_url=f"rerun+http://127.0.0.1:{free_port()}/proxy")
+    for i in range(20):
+        rec.log_poses(i * 10, (0, 1), np.array([[50.0, 50.0], [60.0, 60.0]]), np.zeros(2))
+        rec.flush()
+    rec.close()
+    assert len(rrd.points(path, "arena/robots")) == 20
