@@ -111,8 +111,9 @@ def run_arena(
         sense = loop.sense(slots, ids, tick=loop.tick, position=True)
         while True:
             act, reports = agent.act(sense)
-            sms_of = {t.robot_id: t for t in agent.sms_traces}
-            agent.sms_traces.clear()
+            if reports:  # a recorded evaluation's sms come with its report
+                sms_of = {t.robot_id: t for t in agent.sms_traces}
+                agent.sms_traces.clear()
             for report in reports:
                 met = pairs.report(report)  # its trace came with the last step
                 assert met is not None, f"no trace for {report}"

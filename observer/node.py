@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from observer.metrics import MetricsConfig, goal_stats
-from observer.recorder import Recorder
+from observer.recorder import Recorder, next_recording
 from observer.results import Pairs, RunTable, evaluation_row
 from observer.summary import Job, discover_jobs, write_summary
 from swarm_protocol import codec
@@ -82,18 +82,15 @@ class ObserverNode:
         self.robots, self.evaluations = robots, evaluations
         self.fine = self.arena.grid(FINE_CELL_UNITS)
         self.grid = self.arena.grid(metrics.cell_sides[0])
-        n = 1
-        path = self.out / "recording.rrd"
-        while path.exists():
-            n += 1
-            path = self.out / f"recording-{n}.rrd"
+        path = next_recording(self.out)
         self.recorder = Recorder(
             path, self.arena, self.grid, robot=robot, sensors=sensors, pose_every=pose_every,
             viewer_url=viewer_url,
         )  # fmt: skip
+        began = "resumed" if path.name != "recording.rrd" else "started"
         self.recorder.log_event(
-            f"observer {'resumed' if n > 1 else 'started'}: {robots} robots x {evaluations} "
-            f"evaluations, {fitness}, {self.arena.name}",
+            f"observer {began}: {robots} robots x {evaluations} evaluations, {fitness}, "
+            f"{self.arena.name}",
             tick=0,
         )
         # a recorded evaluation's path (from the world's trace) and sms (from the agent) meet
@@ -102,7 +99,7 @@ class ObserverNode:
         self._sms: dict[tuple[int, int], SmsTrace] = {}
         self._agents: tuple[str, ...] = ()
         self._robots_seen: tuple[int, ...] = ()
-        self._drops_seen: dict[str, int] = {}
+        self._drops_seen: dict[str, dict[str, int]] = {}  # world's, observer's: as logged
         self._world_epoch: int | None = None
         self.tables: dict[int, RunTable] = {}
         self.written: set[tuple[int, int]] = set()
@@ -266,8 +263,7 @@ class ObserverNode:
             elif kind == "status":
                 self._status(codec.decode(payload, "status"))
         except MessageError as err:
-            self.drops.add(err)
-            self.recorder.log_event(f"dropped a message: {err}", tick=self._last_tick, level="WARN")
+            self.drops.add(err)  # in the recording's events with the next status (each second)
 
     def _keep(self, store: dict, key: tuple[int, int], value: object) -> None:
         """Hold a recorded evaluation's path or sms until the other arrives; then log both."""
@@ -292,7 +288,7 @@ class ObserverNode:
             self.recorder.log_event(
                 f"the world restarted (its clock at {tick})", tick=tick, level="WARN"
             )
-            self._drops_seen = {}  # the new world counts from zero
+            self._drops_seen.pop("world", None)  # the new world counts from zero
         self._world_epoch = status.epoch
         for agent in sorted(set(status.agents) - set(self._agents)):
             self.recorder.log_event(f"{agent} joined", tick=tick)
@@ -307,15 +303,17 @@ class ObserverNode:
                 tick=tick,
             )
             self._robots_seen = status.robot_ids
-        for kind, count in sorted(status.drops.items()):
-            before = self._drops_seen.get(kind, 0)
-            if count > before:
-                self.recorder.log_event(
-                    f"world dropped {count - before} message(s): {kind} ({count} in all)",
-                    tick=tick,
-                    level="WARN",
-                )
-        self._drops_seen = dict(status.drops)
+        for who, counts in (("world", status.drops), ("observer", self.drops.counts)):
+            seen = self._drops_seen.setdefault(who, {})
+            for kind, count in sorted(counts.items()):
+                if count > seen.get(kind, 0):
+                    self.recorder.log_event(
+                        f"{who} dropped {count - seen.get(kind, 0)} message(s): {kind} "
+                        f"({count} in all)",
+                        tick=tick,
+                        level="WARN",
+                    )
+            self._drops_seen[who] = dict(counts)
 
     def _write(self, met: tuple[EvalReport, TraceMessage] | None) -> None:
         if met is None:

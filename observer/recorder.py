@@ -123,6 +123,16 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+def next_recording(directory: Path) -> Path:
+    """Where a new recording of a run directory goes: ``recording.rrd``, or for a resumed run
+    the first free ``recording-<n>.rrd`` (Rerun opens them together)."""
+    path, n = Path(directory) / "recording.rrd", 1
+    while path.exists():
+        n += 1
+        path = Path(directory) / f"recording-{n}.rrd"
+    return path
+
+
 class Recorder:
     def __init__(
         self,
@@ -409,11 +419,7 @@ class RunRecording:
         heat_every: int = 100,
     ) -> None:
         Path(directory).mkdir(parents=True, exist_ok=True)
-        path, n = Path(directory) / "recording.rrd", 1
-        while path.exists():
-            n += 1
-            path = Path(directory) / f"recording-{n}.rrd"
-        self.path = path
+        path = self.path = next_recording(directory)
         self.recorder = Recorder(path, arena, grid, robot=robot, sensors=sensors)
         self.run, self.steps, self.heat_every = run, steps, heat_every
         self.best = -np.inf

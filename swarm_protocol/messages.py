@@ -99,14 +99,14 @@ class TraceMessage:
     goal_reached: bool
     path_units: float
     # (T, 2) float32: the robot's position after each step, only for the evaluations the
-    # recording shows on the trajectory (``[recording] sms_every``); None for the others
+    # recording shows on the trajectory (``[swarm] record_sms_every``); None for the others
     path_xy: np.ndarray | None = None
     version: int = PROTOCOL_VERSION
 
 
 @dataclass(frozen=True)
 class SmsTrace:
-    """agent -> observer, at the end of a recorded evaluation (every ``[recording] sms_every``
+    """agent -> observer, at the end of a recorded evaluation (every ``[swarm] record_sms_every``
     evaluations) of a robot whose fitness clusters: which sensori-motor state each step
     joined, and the robot's table of states after the evaluation."""
 

@@ -54,7 +54,9 @@ class VisitTracker:
              self.goal[0], self.goal[1]]
         )  # fmt: skip
         self._record = _record()  # compiled (or loaded) now, before the first tick
-        self._paths: np.ndarray | None = None  # (capacity, steps, 2) float32, if recorded
+        # (capacity, steps, 2) float32 positions of each robot's evaluation so far, and how
+        # many; no steps unless the paths are recorded (`record_paths`)
+        self._paths = np.zeros((0, 0, 2), dtype=np.float32)
         self._path_n = np.zeros(0, dtype=np.int64)
         self.resize(capacity)
 
@@ -62,8 +64,7 @@ class VisitTracker:
         """Keep every robot's positions of its current evaluation (up to `steps`), so that
         each `Trace` carries its path (what a recording draws the sms on)."""
         self._paths = np.zeros((len(self._best_d2), steps, 2), dtype=np.float32)
-        self._path_n = np.zeros(len(self._best_d2), dtype=np.int64)
-        self._record_path = _record_path()
+        self._path_n[:] = 0
 
     def resize(self, capacity: int) -> None:
         grow = capacity - len(self._best_d2)
@@ -73,24 +74,21 @@ class VisitTracker:
             )
             self._best_d2 = np.concatenate([self._best_d2, np.full(grow, np.inf)])
             self._path = np.concatenate([self._path, np.zeros(grow)])
-            if self._paths is not None:
-                steps = self._paths.shape[1]
-                self._paths = np.concatenate(
-                    [self._paths, np.zeros((grow, steps, 2), dtype=np.float32)]
-                )
-                self._path_n = np.concatenate([self._path_n, np.zeros(grow, dtype=np.int64)])
+            steps = self._paths.shape[1]
+            self._paths = np.concatenate(
+                [self._paths, np.zeros((grow, steps, 2), dtype=np.float32)]
+            )
+            self._path_n = np.concatenate([self._path_n, np.zeros(grow, dtype=np.int64)])
 
     def record(self, xy: np.ndarray, translation_units: np.ndarray) -> None:
-        """Count a step in the cell of every robot's position (N, 2) after a step, and add the
-        step's achieved translation (N,) to its path (rows of removed robots: not finite,
-        skipped)."""
+        """Count a step in the cell of every robot's position (N, 2) after a step, add the
+        step's achieved translation (N,) to its path length and, if recorded, the position to
+        its path (rows of removed robots: not finite, skipped)."""
         self._record(
             np.ascontiguousarray(xy, dtype=np.float64),
             np.ascontiguousarray(translation_units, dtype=np.float64),
-            self._geometry, self._steps, self._best_d2, self._path,
+            self._geometry, self._steps, self._best_d2, self._path, self._paths, self._path_n,
         )  # fmt: skip
-        if self._paths is not None:
-            self._record_path(np.ascontiguousarray(xy, dtype=np.float64), self._paths, self._path_n)
 
     def finish(self, row: int, xy: np.ndarray, heading_rad: float) -> Trace:
         """Close robot `row`'s evaluation (its last pose given) and start a fresh record."""
@@ -99,7 +97,7 @@ class VisitTracker:
         dist = float(np.sqrt(self._best_d2[row]))
         path = float(self._path[row])
         path_xy = None
-        if self._paths is not None:
+        if self._paths.shape[1]:
             path_xy = self._paths[row, : self._path_n[row]].copy()
         self.clear(row)
         end = (float(xy[0]), float(xy[1]))
@@ -112,14 +110,14 @@ class VisitTracker:
         self._steps[row] = 0
         self._best_d2[row] = np.inf
         self._path[row] = 0.0
-        if self._paths is not None:
-            self._path_n[row] = 0
+        self._path_n[row] = 0
 
 
-@kernel("void(f8[:, ::1], f8[::1], f8[::1], u2[:, ::1], f8[::1], f8[::1])")
-def _record(xy, translation, geometry, steps, best_d2, path):
+@kernel("void(f8[:, ::1], f8[::1], f8[::1], u2[:, ::1], f8[::1], f8[::1], f4[:, :, ::1], i8[::1])")
+def _record(xy, translation, geometry, steps, best_d2, path, paths, count):
     """For each robot: one more step in its cell (saturating at 65535), its squared distance
-    to the goal ``dx*dx + dy*dy`` kept if the closest yet, ``|translation|`` added to its path."""
+    to the goal ``dx*dx + dy*dy`` kept if the closest yet, ``|translation|`` added to its path
+    length, and its position appended to `paths` while there is room (none: not recorded)."""
     x0, y0, inv, max_col, max_row, cols = (
         geometry[0], geometry[1], geometry[2], geometry[3], geometry[4], geometry[5]
     )  # fmt: skip
@@ -138,16 +136,10 @@ def _record(xy, translation, geometry, steps, best_d2, path):
         if d2 < best_d2[i]:
             best_d2[i] = d2
         path[i] += abs(translation[i])
-
-
-@kernel("void(f8[:, ::1], f4[:, :, ::1], i8[::1])")
-def _record_path(xy, paths, count):
-    """Append each robot's position to its path (rows not finite, or full, skipped)."""
-    for i in range(xy.shape[0]):
         n = count[i]
-        if n < paths.shape[1] and np.isfinite(xy[i, 0]) and np.isfinite(xy[i, 1]):
-            paths[i, n, 0] = xy[i, 0]
-            paths[i, n, 1] = xy[i, 1]
+        if n < paths.shape[1]:
+            paths[i, n, 0] = x
+            paths[i, n, 1] = y
             count[i] = n + 1
 
 
