@@ -6,8 +6,8 @@ mutation). The offspring replaces the parent when its fitness is strictly higher
 success rule: ``sigma *= 1.5`` on success, ``sigma *= 1.5 ** (-1/4)`` on failure (so sigma is
 stable at a success rate of 1/5), clipped to [1e-4, 4]. After 30 evaluations in a row without
 improvement the ES restarts: a new random genome ``N(0, 0.1 I)`` (variance 0.1) and
-``sigma = 0.2``. A fresh genome (the first one, or a restart) is evaluated once and becomes
-the parent whatever its fitness.
+``sigma = 0.2`` (``restart_after = 0``: never). A fresh genome (the first one, or a restart)
+is evaluated once and becomes the parent whatever its fitness.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ class EvolutionConfig:
             raise ValueError(f"success_factor must be > 1, got {self.success_factor}")
         if self.failure_exponent >= 0:
             raise ValueError(f"failure_exponent must be < 0, got {self.failure_exponent}")
-        if self.restart_after < 1:
-            raise ValueError(f"restart_after must be >= 1, got {self.restart_after}")
+        if self.restart_after < 0:
+            raise ValueError(f"restart_after must be >= 0 (0: never), got {self.restart_after}")
 
 
 class Outcome(enum.Enum):
@@ -114,7 +114,7 @@ class OnePlusOneES:
             self.sigma = max(self.sigma * cfg.success_factor**cfg.failure_exponent, cfg.sigma_min)
             self.failures += 1
         self._candidate = None
-        if self.failures >= cfg.restart_after:
+        if cfg.restart_after and self.failures >= cfg.restart_after:
             restarted = True
             self.restarts += 1
             self.failures = 0

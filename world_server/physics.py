@@ -58,8 +58,14 @@ class PhysicsConfig:
     solver_iterations: int = 10
     settle_steps_isolated: int = 2
     settle_steps_shared: int = 3
+    # "slide": pymunk resolves a contact, a robot pushed into a wall slides along it;
+    # "stop": as in Roborobo, a move that would overlap a wall (or, in a shared arena, another
+    # robot where it stands) is undone and the robot stays where it was (`World.step`)
+    contact: Literal["slide", "stop"] = "slide"
 
     def __post_init__(self) -> None:
+        if self.contact not in ("slide", "stop"):
+            raise ValueError(f"contact must be 'slide' or 'stop', got {self.contact!r}")
         if not 0 < self.collision_slop_units < 1:
             raise ValueError(
                 f"collision_slop_units must be in (0, 1), got {self.collision_slop_units}"

@@ -7,7 +7,10 @@ Update order of one step (the only place it is written):
 2. Every heading turns by its rotation (headings are kept in [0, 2 pi)). A frictionless disc
    is never stopped from turning, so the rotation achieved is the rotation commanded.
 3. pymunk moves every robot by its translation along the new heading and resolves the
-   contacts with walls (and, in a shared arena, with the other robots).
+   contacts with walls (and, in a shared arena, with the other robots). Under ``[world.physics]
+   contact = "stop"`` a move whose end would overlap a wall (or, in a shared arena, another
+   robot where it stands), and bring the robot closer to it, is undone first: that robot's
+   velocity is zero and it stays where it was (it still turns).
 4. The translation achieved is the displacement projected on the new heading (a robot that
    drives into a wall achieves less, a robot sliding along it achieves the along-heading part).
 5. The rays are cast from the new poses: these readings are what the robot senses next.
@@ -93,6 +96,7 @@ class World:
         self._trans = np.zeros(0)
         # compiled (or loaded) now, before the first tick
         self._before, self._after = _before(), self.walls.kernel
+        self._stop = _stop_on_contact() if self.physics.config.contact == "stop" else None
         self._cast_args: tuple | None = None
 
     @classmethod
@@ -228,6 +232,12 @@ class World:
             cmd, self._limits, active, self.heading_rad, heading, vec, rot, self._trans,
             phys.velocity_array, order,
         )  # fmt: skip
+        if self._stop is not None:
+            _, params, index, flat, geometry = self._cast_constants
+            self._stop(
+                self.xy, vec, self._trans, active, phys.velocity_array, order,
+                self.robot.radius_units, self.mode == "shared", params, index, flat, geometry,
+            )  # fmt: skip
         native = phys.advance()
         xy, achieved, readings = np.empty((n, 2)), np.empty(n), np.empty((n, 8))
         self._after(
@@ -287,6 +297,64 @@ def _before(commands, limits, active, heading_in, heading, vec, rot, trans, velo
         i = order[k]
         velocity[2 * k] = vec[i, 0] * trans[i]
         velocity[2 * k + 1] = vec[i, 1] * trans[i]
+
+
+@kernel("void(f8[:, ::1], f8[:, ::1], f8[::1], b1[::1], f8[::1], i8[::1], f8, b1, f8[:, ::1],"
+        " i8[:, ::1], i8[::1], f8[::1])")  # fmt: skip
+def _stop_on_contact(
+    xy, vec, trans, active, velocity, order, radius, robots, params, index, flat, geometry
+):  # fmt: skip
+    """The stop-on-contact model (Roborobo's): a robot whose move would end overlapping a wall
+    (centre nearer than `radius` to it) or, with `robots`, another robot where it stands
+    (centres nearer than 2 `radius`), and nearer to it than now, does not move this step: its
+    translation and its velocity (in pymunk's body `order`) are zero. A robot already touching
+    a wall may still move away from it. The candidate walls are the ray cast's cell index of
+    where the move ends (`cast_constants`), which holds every wall within the robot's reach."""
+    x0, y0, inv_cell, cols = geometry[2], geometry[3], geometry[4], int(geometry[5])
+    rows = index.shape[0] // cols
+    r2, d2 = radius * radius, 4.0 * radius * radius
+    n = xy.shape[0]
+    for i in range(n):
+        if not active[i] or trans[i] == 0.0:
+            continue
+        ox, oy = xy[i, 0], xy[i, 1]
+        tx, ty = ox + vec[i, 0] * trans[i], oy + vec[i, 1] * trans[i]
+        blocked = False
+        col = min(max(int((tx - x0) * inv_cell), 0), cols - 1)
+        row = min(max(int((ty - y0) * inv_cell), 0), rows - 1)
+        cell = col + row * cols
+        for k in range(index[cell, 0], index[cell, 0] + index[cell, 1]):
+            w = flat[k]
+            ax, ay, ex, ey = params[w, 0], params[w, 1], params[w, 2], params[w, 3]
+            ee = ex * ex + ey * ey
+            if ee == 0.0:
+                continue  # the index's far, zero-length filler
+            u = min(max(((tx - ax) * ex + (ty - ay) * ey) / ee, 0.0), 1.0)
+            gx, gy = tx - (ax + u * ex), ty - (ay + u * ey)
+            new = gx * gx + gy * gy
+            if new < r2:
+                u = min(max(((ox - ax) * ex + (oy - ay) * ey) / ee, 0.0), 1.0)
+                hx, hy = ox - (ax + u * ex), oy - (ay + u * ey)
+                if new < hx * hx + hy * hy:
+                    blocked = True
+                    break
+        if robots and not blocked:
+            for m in range(n):
+                if m == i or not active[m]:
+                    continue
+                gx, gy = tx - xy[m, 0], ty - xy[m, 1]
+                new = gx * gx + gy * gy
+                hx, hy = ox - xy[m, 0], oy - xy[m, 1]
+                if new < d2 and new < hx * hx + hy * hy:
+                    blocked = True
+                    break
+        if blocked:
+            trans[i] = 0.0  # the others are tested against where this one stands: no order
+    for k in range(order.shape[0]):
+        i = order[k]
+        if trans[i] == 0.0:
+            velocity[2 * k] = 0.0
+            velocity[2 * k + 1] = 0.0
 
 
 def start_layout(arena: Arena, radius_units: float, clearance_units: float = 1.0) -> np.ndarray:

@@ -94,6 +94,19 @@ def test_restart_after_exactly_30_evaluations_without_improvement():
     assert np.linalg.norm(fresh - old_parent) > 2.0
 
 
+def test_restart_after_zero_never_restarts():
+    es = _es(restart_after=0)
+    es.ask()
+    es.tell(10.0)
+    parent = es.parent.copy()
+    for _ in range(500):
+        es.ask()
+        told = es.tell(0.0)
+        assert not told.restarted and told.restarts == 0
+    assert told.failures == 500 and np.array_equal(es.parent, parent)
+    assert es.sigma == 1e-4  # failures shrank sigma to its floor, and nothing reset it
+
+
 def test_sigma_is_clipped():
     es = _es(sigma_init=3.9)
     es.ask()
@@ -143,7 +156,7 @@ def test_bad_config_is_rejected():
     with pytest.raises(ValueError, match="sigma_min"):
         EvolutionConfig(sigma_min=1.0, sigma_init=0.2)
     with pytest.raises(ValueError, match="restart_after"):
-        EvolutionConfig(restart_after=0)
+        EvolutionConfig(restart_after=-1)
     with pytest.raises(ValueError, match="finite"):
         es = _es()
         es.ask()

@@ -244,3 +244,60 @@ def test_shapes_replaced_by_resets_are_released():
             world.step(np.array([[1.0, 5.0]] * 3))
     gc.collect()
     assert sum(ref() is not None for ref in gone) == 0
+
+
+def _glancing_drive(contact, mode="isolated", steps=300):
+    """A robot driven at 30 degrees into the medium maze's outer wall (y = its bottom), for
+    `steps` steps at full speed: its positions."""
+    from world_server.physics import PhysicsConfig
+
+    world = World("medium", mode=mode, physics=PhysicsConfig(contact=contact))
+    world.add_robot()
+    y0 = world.arena.bounds[1]
+    world.place([0], np.array([[200.0, y0 + 20.0]]), np.array([-np.pi / 6]))
+    return world, _drive(world, np.tile([[[1.0, 0.0]]], (steps, 1, 1)))[:, 0]
+
+
+def test_stop_on_contact_undoes_a_move_into_a_wall_instead_of_sliding_along_it():
+    slide_world, slide = _glancing_drive("slide")
+    stop_world, stop = _glancing_drive("stop")
+    # stop-on-contact: it stops at the last free position short of the wall and stays there
+    first = int(np.flatnonzero(np.all(stop[1:] == stop[:-1], axis=1))[0])
+    gap = R - _wall_overlap(stop_world.arena, stop)
+    assert gap.min() >= R - 1e-9  # never overlapping the wall
+    assert gap[first] < R + 0.5  # stopped within one step of touching it
+    assert np.array_equal(stop[first:], np.broadcast_to(stop[first], stop[first:].shape))
+    # pymunk's sliding contact: the robot touches the same wall and slides along it
+    assert R - _wall_overlap(slide_world.arena, slide[-1:])[0] == pytest.approx(R, abs=0.05)
+    assert slide[-1, 0] - stop[first, 0] > 20
+    # before it touches, the two models move it the same way
+    assert np.array_equal(stop[: first - 1], slide[: first - 1])
+
+
+def test_stop_on_contact_lets_a_robot_turn_and_leave_the_wall():
+    from world_server.physics import PhysicsConfig
+
+    world, _ = _glancing_drive("stop", steps=100)
+    held = world.xy.copy()
+    res = world.step(np.array([[1.0, 20.0]]))  # still facing the wall: no move, but it turns
+    assert np.array_equal(res.xy, held)
+    assert res.translation_units[0] == 0.0 and res.rotation_deg[0] == 20.0
+    for _ in range(10):
+        res = world.step(np.array([[1.0, 20.0]]))
+    assert res.xy[0, 1] > held[0, 1]  # turned away from the wall, it moves again
+    assert PhysicsConfig().contact == "slide"
+    with pytest.raises(ValueError, match="contact"):
+        PhysicsConfig(contact="bounce")
+
+
+def test_stop_on_contact_between_robots_in_a_shared_arena():
+    from world_server.physics import PhysicsConfig
+
+    duel = World(load_arena("medium"), mode="shared", physics=PhysicsConfig(contact="stop"))
+    duel.add_robots(2)
+    duel.place([0, 1], np.array([[100.0, 30.0], [140.0, 30.0]]), np.array([0.0, np.pi]))
+    for _ in range(60):
+        res = duel.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
+    gap = np.linalg.norm(res.xy[0] - res.xy[1])
+    assert 2 * R <= gap < 2 * R + 2.0  # each stops short of the other, not sliding past
+    assert res.xy[0, 1] == 30.0 and res.xy[1, 1] == 30.0
