@@ -91,3 +91,34 @@ def fitness_curves(path: Path, arena_name: str, curves: dict[str, np.ndarray]) -
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def by_variant(
+    path: Path,
+    arena_name: str,
+    fitnesses: list[str],
+    values: dict[str, dict[str, list[float]]],
+    paper: dict[str, tuple[float, float] | None],
+) -> None:
+    """p(2) of all individuals by variant, one panel per fitness: a box per variant over its
+    runs, the paper's mean (dashed) and standard deviation (band)."""
+    names = list(values)
+    fig, axes = plt.subplots(
+        1, len(fitnesses), figsize=(0.42 * len(names) * len(fitnesses) + 1.5, 3.6),
+        squeeze=False, sharey=True,
+    )  # fmt: skip
+    for ax, fit in zip(axes[0], fitnesses, strict=True):
+        data = [values[n].get(fit, []) for n in names]
+        ax.boxplot(data, widths=0.6, showfliers=True, medianprops={"color": "tab:blue"})
+        ref = paper.get(fit)
+        if ref is not None:
+            ax.axhspan(ref[0] - ref[1], ref[0] + ref[1], color="tab:orange", alpha=0.15, lw=0)
+            ax.axhline(ref[0], color="tab:orange", linestyle="--", linewidth=1.2)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=70, fontsize=7)
+        ax.set_title(fit.capitalize(), fontsize=10)
+    axes[0, 0].set_ylabel("p(2), all individuals (%)")
+    fig.suptitle(f"{arena_name} arena: p(2) of all individuals by variant (paper: orange)",
+                 fontsize=11)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import time
 import tomllib
 from dataclasses import dataclass
@@ -19,10 +18,10 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import mannwhitneyu
 
+from analysis import stats
 from analysis.figures import fitness_curves, visit_maps
-from experiments.config import load_config
+from experiments.config import ExperimentConfig, load_config
 from experiments.provenance import read_sessions
 from observer.metrics import SELECTIONS, goal_stats, mean_std
 from observer.summary import (
@@ -166,33 +165,66 @@ def paper_table() -> dict[tuple, tuple[float, float]]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
-    root = Path(args.directory)
+@dataclass
+class Analysis:
+    """What the report computes from one replicate or swarm directory."""
+
+    root: Path
+    config: ExperimentConfig
+    extras: dict
+    jobs: list
+    runs: list[RunData]
+    per_run: list[dict]
+    summary: list[dict]
+    claims: list[ClaimResult]
+
+    @property
+    def side(self) -> float:
+        return self.config.metrics.cell_sides[0]
+
+
+def analyse(root: Path) -> Analysis:
+    """Load a run directory's runs, write its ``per_run.csv`` / ``summary.csv`` /
+    ``evaluations.csv``, and check the paper's claims."""
+    root = Path(root)
     if not (root / "config.toml").exists():
         raise ConfigError(f"{root}: not a run directory (no config.toml)")
-    started = time.perf_counter()
     cfg, extras = load_config(root / "config.toml", extra_sections=EXTRA_TABLES)
     jobs = discover_jobs(root)
     if not jobs:
         raise ConfigError(f"{root}: no runs with results yet")
     specs = extras.get("experiment", {}).get("arenas", [cfg.world.arena])
     arenas_by_label = {arena_label(a): a for a in specs}
-    runs = [load_run(root, j, arenas_by_label) for j in jobs]
+    steps = cfg.metrics.visits == "steps"
+    runs = [load_run(root, j, arenas_by_label, steps=steps) for j in jobs]
+    per_run, summary = write_summary(root, cfg.metrics, runs=runs)
+    side = cfg.metrics.cell_sides[0]
+    claims = check_claims(per_run, runs, side, cfg.metrics.levels)
+    return Analysis(root, cfg, extras, jobs, runs, per_run, summary, claims)
+
+
+def run(args: argparse.Namespace) -> int:
+    write_report(Path(args.directory))
+    return 0
+
+
+def write_report(root: Path, analysis: Analysis | None = None) -> Analysis:
+    """``root/report/``: table1.md, claims.md, model.md, the figures and index.md."""
+    started = time.perf_counter()
+    a = analysis or analyse(root)
+    cfg, jobs, runs, summary = a.config, a.jobs, a.runs, a.summary
     out = root / "report"
     out.mkdir(exist_ok=True)
-    per_run, summary = write_summary(root, cfg.metrics, runs=runs)
     arenas = sorted({j.arena for j in jobs}, key=lambda a: (a != "medium", a))
     fitnesses = [f for f in PAPER_FITNESSES if any(j.fitness == f for j in jobs)]
     fitnesses += sorted({j.fitness for j in jobs} - set(fitnesses))
     (out / "table1.md").write_text(
         table1_md(summary, cfg.metrics.cell_sides, arenas, fitnesses, cfg.metrics.levels)
     )
-    (out / "claims.md").write_text(
-        claims_md(per_run, runs, cfg.metrics.cell_sides[0], cfg.metrics.levels)
-    )
+    side = a.side
+    (out / "claims.md").write_text(claims_md(a.claims, side))
     (out / "model.md").write_text(model_md(runs, fitnesses, cfg.metrics))
     figures = []
-    side = cfg.metrics.cell_sides[0]
     level = max(cfg.metrics.levels)
     for arena_name in arenas:
         arena = next(r.arena for r in runs if r.job.arena == arena_name)
@@ -205,7 +237,8 @@ def run(args: argparse.Namespace) -> int:
                 continue
             for sel in SELECTIONS:
                 maps[sel][fit] = sum(
-                    run_counts(r, side, sel, cfg.metrics.best_count) for r in cell_runs
+                    run_counts(r, side, sel, cfg.metrics.best_count, cfg.metrics.visits)
+                    for r in cell_runs
                 )
             n = min(r.evaluations for r in cell_runs)
             curves[fit] = np.array([r.table["fitness"][:n] for r in cell_runs])
@@ -216,9 +249,9 @@ def run(args: argparse.Namespace) -> int:
         fitness_curves(out / f"fitness-{arena_name}.png", arena_name, curves)
         figures += [f"fig3-{arena_name}.png", f"fitness-{arena_name}.png"]
     elapsed = time.perf_counter() - started
-    (out / "index.md").write_text(index_md(root, extras, jobs, figures, elapsed))
+    (out / "index.md").write_text(index_md(root, a.extras, jobs, figures, elapsed))
     print(f"wrote {out}/index.md")
-    return 0
+    return a
 
 
 def _fmt(m: float, s: float) -> str:
@@ -283,37 +316,39 @@ def _goal_values(runs: list[RunData], fit: str, arena: str) -> list[float]:
     ]
 
 
-def judge(kind: str, a: list[float], b: list[float]) -> tuple[float, bool]:
-    """Two-sided Mann-Whitney U p-value, and whether the claim holds at the 5% level."""
-    if len(a) < 2 or len(b) < 2:
-        return math.nan, False
-    tied = np.ptp(a + b) == 0  # all values equal: no evidence either way
-    p = 1.0 if tied else float(mannwhitneyu(a, b, alternative="two-sided").pvalue)
-    ma, mb = float(np.mean(a)), float(np.mean(b))
-    if kind == "greater":
-        return p, ma > mb and p < 0.05
-    if kind == "less":
-        return p, ma < mb and p < 0.05
-    return p, not (ma < mb and p < 0.05)  # not_worse
+@dataclass(frozen=True)
+class Comparison:
+    """One comparison of a claim: the subject's per-run values against one other fitness's."""
+
+    other: str
+    level: int | None  # p(l)'s l; None for the goal metric
+    ours: tuple[float, float]  # the two means
+    paper: tuple[float, float] | None  # the paper's two means (Table 1), where it has them
+    p: float  # two-sided Mann-Whitney U
+    p_holm: float  # Holm-adjusted over the claim's comparisons
+    a12: float  # Vargha-Delaney, subject vs other
+    holds: bool
 
 
-def claims_md(
+@dataclass(frozen=True)
+class ClaimResult:
+    claim: Claim
+    comparisons: tuple[Comparison, ...]
+
+    @property
+    def holds(self) -> bool:
+        """A claim holds when every one of its comparisons does."""
+        return bool(self.comparisons) and all(c.holds for c in self.comparisons)
+
+
+def check_claims(
     per_run: list[dict], runs: list[RunData], side: float, levels: tuple[int, ...]
-) -> str:
+) -> list[ClaimResult]:
+    """Each of the paper's claims, tested comparison by comparison (`analysis.stats`)."""
     paper = paper_table()
-    lines = [
-        "# The paper's claims, checked one by one",
-        "",
-        "Each of section 4's qualitative claims, split into comparisons of two "
-        "fitnesses over the runs (two-sided Mann-Whitney U test, scipy). *greater* / "
-        "*less* hold when the means go the claimed way and p < 0.05; *not worse* holds "
-        f"unless the subject is significantly lower. Patrolling at cell side {side:g}.",
-        "",
-        "| claim | comparison | l | ours (mean) | paper (mean) | p | holds |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    held = total = 0
+    results = []
     for claim in CLAIMS:
+        raw = []
         for other in claim.others:
             for lv in levels if claim.metric == "patrolling" else (None,):
                 if claim.metric == "goal":
@@ -325,20 +360,57 @@ def claims_md(
                     b = _values(per_run, claim.selection, other, claim.arena, lv, side)
                     pa = paper.get((claim.selection, claim.subject, claim.arena, lv))
                     pb = paper.get((claim.selection, other, claim.arena, lv))
-                if not a or not b:
-                    continue
-                p, ok = judge(claim.kind, a, b)
-                held += ok
-                total += 1
-                sign = {"greater": ">", "less": "<", "not_worse": ">="}[claim.kind]
-                ours = f"{np.mean(a):.2f} vs {np.mean(b):.2f}"
-                pap = f"{pa[0]:.2f} vs {pb[0]:.2f}" if pa and pb else "-"
-                lines.append(
-                    f"| {claim.text} | {claim.subject} {sign} {other} | "
-                    f"{lv if lv is not None else 'goal %'} | {ours} | {pap} | "
-                    f"{p:.3g} | {'yes' if ok else 'no'} |"
-                )
-    lines += ["", f"{held} of {total} comparisons hold."]
+                if a and b:
+                    raw.append((other, lv, a, b, pa, pb, stats.mann_whitney(a, b)))
+        adjusted = stats.holm([r[-1] for r in raw])
+        comparisons = []
+        for (other, lv, a, b, pa, pb, p), ph in zip(raw, adjusted, strict=True):
+            effect = stats.a12(a, b)
+            means = (float(np.mean(a)), float(np.mean(b)))
+            paper_means = (pa[0], pb[0]) if pa and pb else None
+            ok = stats.holds(claim.kind, ph, effect)
+            comparisons.append(Comparison(other, lv, means, paper_means, p, ph, effect, ok))
+        results.append(ClaimResult(claim, tuple(comparisons)))
+    return results
+
+
+def claims_md(results: list[ClaimResult], side: float) -> str:
+    lines = [
+        "# The paper's claims, checked one by one",
+        "",
+        "Each of section 4's qualitative claims, split into comparisons of two fitnesses over "
+        "the runs: the two-sided Mann-Whitney U test (p), Holm's correction over the "
+        "comparisons of the claim (p Holm), and the Vargha-Delaney effect size A12 (the "
+        "chance that a run of the subject beats a run of the other; 0.5: no effect). "
+        "*greater* / *less* hold when p Holm < 0.05 and A12 is on the claimed side of 0.5; "
+        f"*not worse* holds when the subject is not significantly lower and A12 >= "
+        f"{stats.NOT_WORSE_A12} (a small effect the wrong way at most). A claim holds when "
+        f"all its comparisons do. Patrolling at cell side {side:g}.",
+        "",
+        "| claim | comparison | l | ours (mean) | paper (mean) | p | p Holm | A12 | holds |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    sign = {"greater": ">", "less": "<", "not_worse": ">="}
+    for r in results:
+        for c in r.comparisons:
+            ours = f"{c.ours[0]:.2f} vs {c.ours[1]:.2f}"
+            pap = f"{c.paper[0]:.2f} vs {c.paper[1]:.2f}" if c.paper else "-"
+            lines.append(
+                f"| {r.claim.text} | {r.claim.subject} {sign[r.claim.kind]} {c.other} | "
+                f"{c.level if c.level is not None else 'goal %'} | {ours} | {pap} | "
+                f"{c.p:.3g} | {c.p_holm:.3g} | {c.a12:.2f} | {'yes' if c.holds else 'no'} |"
+            )
+    comparisons = [c for r in results for c in r.comparisons]
+    lines += [
+        "",
+        f"{sum(r.holds for r in results)} of {len(results)} claims hold "
+        f"({sum(c.holds for c in comparisons)} of {len(comparisons)} comparisons).",
+        "",
+        "| claim | holds |",
+        "|---|---|",
+        *[f"| {r.claim.text} | {'yes' if r.holds else 'no'} |" for r in results],
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -1,11 +1,12 @@
-"""``python -m experiments {bench,compile,replicate,report,secure,swarm}``: the command line."""
+"""``python -m experiments {bench,compile,replicate,report,secure,swarm,sweep}``: the command
+line."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from analysis import report
+from analysis import report, sweep
 from benchmarks import bench
 from experiments import kernels, replicate
 from operations import launch, secure
@@ -22,6 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     report.add_parser(sub)
     launch.add_parser(sub)
     secure.add_parser(sub)
+    sweep.add_parser(sub)
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)

@@ -3,28 +3,26 @@
 Defaults are the paper's (section 4): the medium and hard arenas, the four fitnesses, 11 runs
 of 2000 evaluations of T = 2000 steps, protocol ``paper``, isolated robots. The work is split
 over ``--workers`` processes (one arena's runs per process when it divides evenly); each
-process steps all its runs together. Rerunning the same command on the same ``--out``
+process steps all its runs together. With ``--scheduler ADDRESS`` the same batches run on a
+Dask cluster (`experiments.tasks`). Rerunning the same command on the same ``--out``
 resumes from what is there and ends with the same results as an uninterrupted run.
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import os
 import shutil
 import sys
 import time
 import tomllib
-import traceback
-from collections import defaultdict
 from pathlib import Path
-
-from tqdm import tqdm
 
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import meta_table, read_sessions, record_session
-from experiments.runner import Job, run_arena
+from experiments.runner import Job
+from experiments.tasks import Task
+from experiments.tasks import execute as run_tasks
 from observer.summary import write_summary
 from robot_agent.fitness import FITNESSES
 from swarm_protocol.errors import ConfigError
@@ -66,6 +64,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="write each run's Rerun recording (run-NN/recording.rrd): the best individual's "
         "trajectory by sms cluster, heat maps, series per evaluation",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask cluster: the address of its scheduler (tcp://host:8786); its "
+        "workers must see --out at the same path",
     )
     p.set_defaults(run=run)
 
@@ -137,32 +142,12 @@ def partition(jobs: list[Job], workers: int, *, shared: bool = False) -> list[li
     so the batches are the arenas whatever `workers` says: the results must not depend on
     how many processes ran them."""
     jobs = sorted(jobs)
+    if not jobs:
+        return []
     if shared:
         return [[j for j in jobs if j.arena == a] for a in dict.fromkeys(j.arena for j in jobs)]
     size = -(-len(jobs) // workers)
     return [jobs[i : i + size] for i in range(0, len(jobs), size)]
-
-
-def _worker(
-    jobs: list[Job], cfg: ExperimentConfig, root: Path, queue: mp.Queue, record: bool = False
-) -> None:
-    try:
-        by_arena: dict[str, list[Job]] = defaultdict(list)
-        for j in jobs:
-            by_arena[j.arena].append(j)
-        for arena_jobs in by_arena.values():
-            run_arena(
-                arena_jobs,
-                cfg,
-                root,
-                progress=lambda job, evals, steps: queue.put(("progress", job, evals)),
-                record=record,
-            )
-        queue.put(("done", None, None))
-    except OSError as exc:  # disk full, unwritable directory: the checkpoints are intact
-        queue.put(("oserror", None, (exc.errno, exc.strerror, str(exc.filename))))
-    except BaseException:  # report, then let the process end
-        queue.put(("error", None, traceback.format_exc()))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -182,7 +167,10 @@ def run(args: argparse.Namespace) -> int:
     )
     record_session(out, resumed)
     start = time.perf_counter()
-    execute(jobs, cfg, out, workers=min(args.workers, len(jobs)), record=args.record)
+    execute(
+        jobs, cfg, out, workers=min(args.workers, len(jobs)), record=args.record,
+        scheduler=args.scheduler,
+    )  # fmt: skip
     wall = time.perf_counter() - start
     write_summary(out, cfg.metrics, {arena_label(a): a for a in experiment["arenas"]})
     sessions = len(read_sessions(out))
@@ -198,68 +186,27 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def tasks_of(
+    jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int, record: bool = False,
+    label: str = "",
+) -> list[Task]:  # fmt: skip
+    """The experiment's runs as tasks: `partition`'s batches, split by arena."""
+    tasks = []
+    for chunk in partition(jobs, workers, shared=cfg.world.mode == "shared"):
+        for arena in dict.fromkeys(j.arena for j in chunk):
+            batch = tuple(j for j in chunk if j.arena == arena)
+            tasks.append(Task(cfg, str(root), batch, record=record, label=label))
+    return tasks
+
+
 def execute(
-    jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int, record: bool = False
-) -> None:
-    """Run the jobs over `workers` processes with progress bars on stderr."""
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    chunks = partition(jobs, workers, shared=cfg.world.mode == "shared")
-    procs = [
-        ctx.Process(target=_worker, args=(c, cfg, root, queue, record), daemon=True) for c in chunks
-    ]
-    total_evals = len(jobs) * cfg.run.evaluations
-    quiet = not sys.stderr.isatty()
-    overall = tqdm(
-        total=total_evals * cfg.run.steps,
-        unit="step",
-        unit_scale=True,
-        desc="robot-steps",
-        disable=quiet,
-        position=0,
-        dynamic_ncols=True,
-    )
-    cells = sorted({(j.arena, j.fitness) for j in jobs})
-    per_cell = {
-        c: tqdm(
-            total=sum(1 for j in jobs if (j.arena, j.fitness) == c) * cfg.run.evaluations,
-            desc=f"{c[0]}/{c[1]}",
-            unit="eval",
-            disable=quiet,
-            position=i + 1,
-            leave=False,
-            dynamic_ncols=True,
-        )
-        for i, c in enumerate(cells)
-    }
-    done_evals: dict[Job, int] = {}
-    for p in procs:
-        p.start()
-    finished = 0
+    jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int, record: bool = False,
+    scheduler: str | None = None,
+) -> None:  # fmt: skip
+    """Run the jobs over `workers` processes (or a Dask cluster), a progress bar on stderr."""
+    tasks = tasks_of(jobs, cfg, root, workers=workers, record=record)
     try:
-        while finished < len(procs):
-            kind, job, value = queue.get()
-            if kind == "progress":
-                delta = value - done_evals.get(job, 0)
-                done_evals[job] = value
-                per_cell[(job.arena, job.fitness)].update(delta)
-                overall.update(delta * cfg.run.steps)
-            elif kind == "done":
-                finished += 1
-            elif kind == "oserror":
-                raise OSError(*value)
-            else:
-                raise RuntimeError(f"a worker failed:\n{value}")
+        run_tasks(tasks, workers=workers, scheduler=scheduler)
     except BaseException:
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=10)
         print(f"\nstopped; rerun the same command to resume from {root}", file=sys.stderr)
         raise
-    finally:
-        for bar in [overall, *per_cell.values()]:
-            bar.close()
-    for p in procs:
-        p.join()

@@ -4,7 +4,9 @@ Patrolling (Delarboulas et al. 2010, section 4): "the percentage p(l) of squares
 that have been visited at least l times". Here (DESIGN.md section 4) the squares are the cells
 of side ``cell_side`` (8 by default, the robot radius; the paper does not state its grid)
 whose centre lies inside the outer wall, and a cell's visit count for a set of individuals is
-the number of individuals whose trajectory (robot centre, every step) entered it. Sets:
+the number of individuals whose trajectory (robot centre, every step) entered it (``visits =
+"individuals"``), or, with ``visits = "steps"``, the number of time steps the individuals
+spent in it (the paper does not say which it counts). Sets:
 ``best100`` = the 100 individuals of a run with the highest fitness (ties: the earlier
 evaluation), ``all`` = every individual of the run. Per run, then mean and sample standard
 deviation (ddof = 1) over the runs, as Table 1.
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -30,8 +33,11 @@ class MetricsConfig:
     levels: tuple[int, ...] = (2, 5, 10)
     best_count: int = 100
     goal_radius_units: float = 20.0
+    visits: Literal["individuals", "steps"] = "individuals"
 
     def __post_init__(self) -> None:
+        if self.visits not in ("individuals", "steps"):
+            raise ValueError(f"visits must be 'individuals' or 'steps', got {self.visits!r}")
         if not self.cell_sides or any(s <= 0 or s % 4 for s in self.cell_sides):
             raise ValueError("cell_sides must be positive multiples of 4 (the visit grid)")
         if not self.levels or any(lv < 1 for lv in self.levels):
@@ -46,6 +52,21 @@ def visit_counts(cells_per_individual: Sequence[np.ndarray], grid: CellGrid) -> 
     for cells in cells_per_individual:
         counts[np.unique(cells)] += 1
     return counts
+
+
+def step_counts(
+    fine_cells: Sequence[np.ndarray], fine_steps: Sequence[np.ndarray], fine_cols: int,
+    grid: CellGrid, ratio: int,
+) -> np.ndarray:  # fmt: skip
+    """Per cell of `grid`, the time steps the individuals spent in it: (rows * cols,) counts,
+    from each individual's fine-grid cells and the steps in each (`world_server.trace`); a
+    coarse cell is `ratio` x `ratio` fine cells."""
+    if not len(fine_cells):
+        return np.zeros(grid.n_cells, dtype=np.int64)
+    cells = np.concatenate(fine_cells).astype(np.int64)
+    steps = np.concatenate(fine_steps).astype(np.int64)
+    coarse = (cells // fine_cols // ratio) * grid.cols + (cells % fine_cols) // ratio
+    return np.bincount(coarse, weights=steps, minlength=grid.n_cells).astype(np.int64)
 
 
 def patrolling(counts: np.ndarray, grid: CellGrid, levels: Sequence[int]) -> dict[int, float]:

@@ -22,7 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from observer.metrics import SELECTIONS, MetricsConfig, mean_std, patrolling, select, visit_counts
+from observer.metrics import (
+    SELECTIONS,
+    MetricsConfig,
+    mean_std,
+    patrolling,
+    select,
+    step_counts,
+    visit_counts,
+)
 from observer.results import COLUMNS, RunTable, format_row
 from swarm_protocol.files import arena_label, run_directory
 from world_server.arena import Arena, load_arena
@@ -57,18 +65,29 @@ class RunData:
     arena: Arena
     table: dict[str, np.ndarray]
     fine_cells: list[np.ndarray]
+    fine_steps: list[np.ndarray] | None = None  # the steps in each cell, when loaded
 
     @property
     def evaluations(self) -> int:
         return len(self.fine_cells)
 
 
-def load_run(root: Path, job: Job, arenas: Mapping[str, str] | None = None) -> RunData:
+def load_run(
+    root: Path, job: Job, arenas: Mapping[str, str] | None = None, *, steps: bool = False
+) -> RunData:
+    """One run's table and visits; with `steps`, also the steps spent in each visited cell
+    (what ``[metrics] visits = "steps"`` counts)."""
     files = RunTable(job.directory(root))
     table = files.read_table()
     visits = files.read_visits()
     n = min(len(visits), len(table["evaluation"]))
-    return RunData(job, arena_of(job, arenas), {k: v[:n] for k, v in table.items()}, visits[:n])
+    fine_steps = files.read_visits(steps=True)[:n] if steps else None
+    if fine_steps is not None and len(fine_steps) < n:
+        n = len(fine_steps)
+    return RunData(
+        job, arena_of(job, arenas), {k: v[:n] for k, v in table.items()}, visits[:n],
+        None if fine_steps is None else fine_steps[:n],
+    )  # fmt: skip
 
 
 def coarse_cells(run: RunData, side: float) -> list[np.ndarray]:
@@ -76,11 +95,29 @@ def coarse_cells(run: RunData, side: float) -> list[np.ndarray]:
     return [coarsen(c, fine, coarse) for c in run.fine_cells]
 
 
-def run_counts(run: RunData, side: float, selection: str, best_count: int) -> np.ndarray:
-    """Per-cell visit counts of one run's selected individuals."""
+def run_counts(
+    run: RunData, side: float, selection: str, best_count: int, visits: str = "individuals"
+) -> np.ndarray:
+    """Per-cell visit counts of one run's selected individuals: how many entered each cell,
+    or with ``visits="steps"`` how many time steps they spent in it."""
     idx = select(run.table["fitness"], selection, best_count)
-    cells = coarse_cells(run, side)
-    return visit_counts([cells[i] for i in idx], run.arena.grid(side))
+    return _counts(run, side, idx, visits, coarse_cells(run, side) if visits != "steps" else None)
+
+
+def _counts(
+    run: RunData, side: float, idx: np.ndarray, visits: str, cells: list[np.ndarray] | None
+) -> np.ndarray:
+    grid = run.arena.grid(side)
+    if visits == "steps":
+        if run.fine_steps is None:
+            raise ValueError("visits = 'steps' needs the run loaded with steps=True")
+        fine = run.arena.grid(FINE_CELL_UNITS)
+        ratio = round(side / FINE_CELL_UNITS)
+        return step_counts(
+            [run.fine_cells[i] for i in idx], [run.fine_steps[i] for i in idx], fine.cols,
+            grid, ratio,
+        )  # fmt: skip
+    return visit_counts([cells[i] for i in idx], grid)
 
 
 def run_metrics(run: RunData, metrics: MetricsConfig) -> list[dict]:
@@ -88,10 +125,10 @@ def run_metrics(run: RunData, metrics: MetricsConfig) -> list[dict]:
     arena = run.arena
     for side in metrics.cell_sides:
         grid = arena.grid(side)
-        cells = coarse_cells(run, side)
+        cells = coarse_cells(run, side) if metrics.visits != "steps" else None
         for selection in SELECTIONS:
             idx = select(run.table["fitness"], selection, metrics.best_count)
-            counts = visit_counts([cells[i] for i in idx], grid)
+            counts = _counts(run, side, idx, metrics.visits, cells)
             for lv, p in patrolling(counts, grid, metrics.levels).items():
                 rows.append(
                     {
@@ -160,7 +197,8 @@ def write_summary(
     directory under `root` (or of `runs`, already loaded); returns the per-run rows and the
     summary's."""
     if runs is None:
-        runs = [load_run(root, job, arenas) for job in discover_jobs(root)]
+        steps = metrics.visits == "steps"
+        runs = [load_run(root, job, arenas, steps=steps) for job in discover_jobs(root)]
     per_run = [row for run in runs for row in run_metrics(run, metrics)]
     write_csv(Path(root) / "per_run.csv", per_run, PER_RUN_COLUMNS)
     summary = summarise(per_run)

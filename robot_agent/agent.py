@@ -345,7 +345,9 @@ class AgentBatch:
         return codec.packb(state)
 
     def set_state(self, row: int, data: bytes) -> None:
-        """Resume robot `row` from `get_state` bytes (at the start of its next evaluation)."""
+        """Resume robot `row` from `get_state` bytes (at the start of its next evaluation). The
+        budget is this batch's: a run checkpointed at the end of a smaller one continues,
+        exactly as a run that was never stopped (a sweep's final stage)."""
         state = codec.unpackb(data)
         if state.get("format") != _STATE_FORMAT:
             raise ValueError("not an agent checkpoint of this version")
@@ -363,9 +365,13 @@ class AgentBatch:
         g.fitness.set_state(r, state["fitness"])
         g.fitness.context.rngs[r].bit_generator.state = state["aux_rng"]
         self.evaluation[row] = state["evaluation"]
-        self.done[row] = state["done"]
+        self.done[row] = self.evaluation[row] >= self.config.evaluations  # this batch's budget
         self.genomes[row] = np.frombuffer(state["genome"], dtype=np.float64)
-        if not self.done[row]:
+        if state["done"] and not self.done[row]:
+            # a finished run given a larger budget: it goes on as it would have without the
+            # stop, asking its ES for the next genome (`_end_evaluation`)
+            self._start(row)
+        elif not self.done[row]:
             g.fitness.begin(r)
         self.step = 0
         self._pending = False

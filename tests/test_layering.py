@@ -23,7 +23,7 @@ ALLOWED = {
     "robot_agent": {"swarm_protocol"},
     "observer": {"swarm_protocol", "world_server"},
     "experiments": {"swarm_protocol", "world_server", "robot_agent", "observer"},
-    "analysis": {"swarm_protocol", "world_server", "observer", "experiments"},
+    "analysis": {"swarm_protocol", "world_server", "robot_agent", "observer", "experiments"},
     "operations": {"swarm_protocol", "world_server", "robot_agent", "observer", "experiments"},
     "benchmarks": {
         "swarm_protocol", "world_server", "robot_agent", "observer", "experiments", "operations",

@@ -1,0 +1,193 @@
+"""Batches of runs as tasks, run in local processes or on a Dask cluster (DESIGN.md section 9).
+
+A `Task` is a batch of runs of one config that one process steps together (`run_arena`, one
+arena at a time), as ``replicate`` has always batched them, so a worker keeps the vectorised
+speed. Every run writes its own run directory and checkpoints itself after every evaluation,
+so a task is idempotent: run again (after a crash, a Ctrl-C, or a Dask worker that died with
+it) it resumes each of its runs from its last checkpoint and ends with the same bytes as an
+uninterrupted run.
+
+`execute` runs tasks with one progress bar over all of them (robot-steps, with the time left).
+Progress is read off the run directories (the newest checkpoint of each run), not sent by the
+workers: it works the same for local processes and for Dask workers on other hosts that share
+the output directory.
+
+- Local: ``workers`` spawned processes (`concurrent.futures.ProcessPoolExecutor`).
+- Dask: ``scheduler`` is the address of a running ``dask scheduler`` (``tcp://host:8786``);
+  the tasks are submitted to it and run by whatever ``dask worker`` processes it has. A task
+  whose worker dies is rescheduled by Dask on another worker and resumes from its runs'
+  checkpoints; a task that raises is retried `RETRIES` times. The workers must see the output
+  directory at the same path (a shared file system) and run the same code.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from experiments.config import ExperimentConfig
+from experiments.runner import run_arena
+from observer.summary import Job
+
+RETRIES = 2  # a task that raises is run again this many times on a cluster
+POLL_S = 1.0
+
+__all__ = ["Task", "evaluations_done", "execute", "run_task"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """Runs of one config, stepped together in one process; their directories under `root`."""
+
+    config: ExperimentConfig
+    root: str
+    jobs: tuple[Job, ...]
+    record: bool = False
+    label: str = ""  # what the progress bar names (a sweep's variant)
+
+    @property
+    def robot_steps(self) -> int:
+        return len(self.jobs) * self.config.run.evaluations * self.config.run.steps
+
+
+def run_task(task: Task) -> int:
+    """Run (or resume) every run of `task` to the end of its budget; returns how many."""
+    by_arena: dict[str, list[Job]] = defaultdict(list)
+    for j in task.jobs:
+        by_arena[j.arena].append(j)
+    for jobs in by_arena.values():
+        run_arena(jobs, task.config, Path(task.root), record=task.record)
+    return len(task.jobs)
+
+
+def evaluations_done(root: Path, job: Job) -> int:
+    """How many evaluations the run has checkpointed (0 before its first)."""
+    best = 0
+    directory = job.directory(root)
+    try:
+        names = os.listdir(directory)
+    except FileNotFoundError:
+        return 0
+    for name in names:
+        if name.startswith("state-") and name.endswith(".bin"):
+            number = name[len("state-") : -len(".bin")]
+            if number.isdigit():
+                best = max(best, int(number))
+        elif name == "state.bin":  # an older layout: read its header
+            with open(directory / name, "rb") as fh:
+                best = max(best, int.from_bytes(fh.read(12)[4:12], "little"))
+    return best
+
+
+class _Progress:
+    """One bar over every task, from the run directories' checkpoints."""
+
+    def __init__(self, tasks: Sequence[Task], *, desc: str = "robot-steps") -> None:
+        self.runs = [(Path(t.root), j, t.config.run.steps, t.config.run.evaluations)
+                     for t in tasks for j in t.jobs]  # fmt: skip
+        total = sum(t.robot_steps for t in tasks)
+        self.done = self._count()
+        # initial: the rate, hence the time left, counts only what this session steps
+        self.bar = tqdm(
+            total=total, initial=self.done, unit="step", unit_scale=True, desc=desc,
+            dynamic_ncols=True, disable=not sys.stderr.isatty(), smoothing=0.05,
+        )  # fmt: skip
+
+    def _count(self) -> int:
+        return sum(
+            min(evaluations_done(root, job), evals) * steps for root, job, steps, evals in self.runs
+        )
+
+    def update(self) -> None:
+        done = self._count()
+        if done > self.done:
+            self.bar.update(done - self.done)
+            self.done = done
+
+    def close(self) -> None:
+        self.update()
+        self.bar.close()
+
+
+def execute(
+    tasks: Sequence[Task],
+    *,
+    workers: int,
+    scheduler: str | None = None,
+    desc: str = "robot-steps",
+    poll: Callable[[], None] | None = None,
+) -> None:
+    """Run every task to its end: in `workers` local processes, or on the Dask cluster whose
+    scheduler is at `scheduler`. Raises the first task's error (an `OSError` as it is: a full
+    disk is the caller's to report) after stopping the others; Ctrl-C stops them all."""
+    tasks = [t for t in tasks if t.jobs]
+    if not tasks:
+        return
+    progress = _Progress(tasks, desc=desc)
+    try:
+        if scheduler:
+            _on_dask(tasks, scheduler, progress, poll)
+        else:
+            _locally(tasks, workers, progress, poll)
+    finally:
+        progress.close()
+
+
+def _locally(
+    tasks: Sequence[Task], workers: int, progress: _Progress, poll: Callable[[], None] | None
+) -> None:
+    pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))),
+                               mp_context=mp.get_context("spawn"))  # fmt: skip
+    futures = [pool.submit(run_task, t) for t in tasks]
+    try:
+        pending = set(futures)
+        while pending:
+            done, pending = wait_futures(pending, timeout=POLL_S, return_when=FIRST_EXCEPTION)
+            progress.update()
+            if poll is not None:
+                poll()
+            for f in done:
+                f.result()  # raises a task's error here
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        for proc in list(getattr(pool, "_processes", {}).values()):  # stop the runs now
+            if proc.is_alive():
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _on_dask(
+    tasks: Sequence[Task], address: str, progress: _Progress, poll: Callable[[], None] | None
+) -> None:
+    from dask.distributed import Client  # only a cluster run needs dask
+
+    with Client(address, timeout="30s", set_as_default=False) as client:
+        futures = client.map(run_task, tasks, pure=False, retries=RETRIES)
+        try:
+            while True:
+                states = [f.status for f in futures]
+                for f, state in zip(futures, states, strict=True):
+                    if state in ("error", "cancelled"):
+                        f.result()  # raises the task's error (after its retries) here
+                progress.update()
+                if poll is not None:
+                    poll()
+                if all(state == "finished" for state in states):
+                    return
+                time.sleep(POLL_S)
+        except BaseException:
+            client.cancel(futures)
+            raise
