@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from observer.metrics import MetricsConfig, goal_stats, mean_std, patrolling, select, visit_counts
+from observer.metrics import (
+    MetricsConfig,
+    goal_stats,
+    mean_std,
+    patrolling,
+    select,
+    step_counts,
+    visit_counts,
+)
 from world_server.arena import parse_arena
 from world_server.trace import VisitTracker, coarsen
 
@@ -41,6 +49,27 @@ def test_patrolling_counts_individuals_not_steps():
     assert counts[0] == 3 and counts[1] == 2 and counts[2:10].tolist() == [1] * 8
     p = patrolling(counts, grid, (1, 2, 3, 4))
     assert p == {1: 10.0, 2: 2.0, 3: 1.0, 4: 0.0}
+
+
+def test_step_counts_add_the_time_spent_in_each_cell():
+    grid = SQUARE.grid(8)
+    # the same paths, counted by time steps: 30 steps each (a shorter path holds its last
+    # point), so what an individual spent in a cell weighs, not only that it entered it
+    row0 = [(4 + 8 * c, 4) for c in range(10)] * 3
+    paths = [row0, [(4, 4), (12, 4)], [(3, 3), (5, 5)]]
+    traces = _track(paths)
+    fine = SQUARE.grid(4)
+    assert [int(t.fine_steps.sum()) for t in traces] == [30, 30, 30]
+    counts = step_counts(
+        [t.fine_cells for t in traces], [t.fine_steps for t in traces], fine.cols, grid, 2
+    )
+    # cell 0: 3 passes of individual 0, 1 step of individual 1, all 30 of individual 2;
+    # cell 1: 3 passes, and individual 1's other 29 steps
+    assert counts[0] == 3 + 1 + 30 and counts[1] == 3 + 29 and counts[2:10].tolist() == [3] * 8
+    assert counts.sum() == 90
+    assert patrolling(counts, grid, (2, 4)) == {2: 10.0, 4: 2.0}
+    with pytest.raises(ValueError, match="visits"):
+        MetricsConfig(visits="seconds")
 
 
 def test_cells_outside_the_outer_wall_do_not_count():

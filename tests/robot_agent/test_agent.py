@@ -93,6 +93,32 @@ def test_resumed_from_a_checkpoint_a_robot_repeats_its_future_exactly():
     assert {r.evaluation for r in tail} == set(range(8, 20))
 
 
+def test_a_finished_run_given_a_larger_budget_continues_as_if_never_stopped():
+    """A sweep's final stage continues stage 1's runs: a robot checkpointed at the end of
+    an 8-evaluation budget, resumed in a batch of 20, repeats the 20-evaluation run."""
+    ids = [0, 1, 2, 3]
+    full, _, _, _ = run(ids, FITS, seed=5, evaluations=20, steps=60)
+    head, agent, world, sense = run(ids, FITS, seed=5, evaluations=8, steps=60)
+    assert {r.evaluation for r in head} == set(range(8))
+    states = [agent.get_state(row) for row in range(4)]
+    assert all(codec.unpackb(st)["done"] for st in states)
+    longer = AgentBatch(
+        ids, FITS, [robot_seed(99, r) for r in ids], config=AgentConfig(evaluations=20, steps=60)
+    )
+    for row, state in enumerate(states):
+        longer.set_state(row, state)
+    assert not longer.done.any()
+    tail, _, _, _ = _continue(longer, world, sense, 60)
+    assert key(head) + key(tail) == key(full)
+    # and a budget already spent stays done
+    same = AgentBatch(
+        ids, FITS, [robot_seed(99, r) for r in ids], config=AgentConfig(evaluations=8, steps=60)
+    )
+    for row, state in enumerate(states):
+        same.set_state(row, state)
+    assert same.done.all()
+
+
 def test_a_discovery_checkpoint_from_before_swarm_inheritance_resumes_exactly():
     """Checkpoints written before inheritance swarm existed hold only the table; a lineage
     run resumed from one repeats its future exactly (paper runs were resumed this way)."""

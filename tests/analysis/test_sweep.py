@@ -1,0 +1,185 @@
+"""``experiments sweep``: variants as replicate directories, shared runs, the final stage,
+resume after Ctrl-C, the study's report."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.processes  # runs the command line
+ROOT = Path(__file__).resolve().parents[2]
+STUDY = """
+[study]
+name = "tiny"
+description = "A tiny study for the tests."
+[budget]
+arenas = ["medium"]
+runs = 2
+evaluations = 4
+steps = 250
+[final]
+evaluations = 5
+closest = 1
+[[variant]]
+name = "baseline"
+[[variant]]
+name = "curiosity-eps-0.3"
+factor = "curiosity epsilon"
+set = { "fitness.curiosity.epsilon" = 0.3 }
+[[variant]]
+name = "visits-steps"
+factor = "visit definition"
+set = { "metrics.visits" = "steps" }
+"""
+VARIANTS = ("baseline", "curiosity-eps-0.3", "visits-steps")
+
+
+def command(name, *args):
+    return [sys.executable, "-m", "experiments", name, *map(str, args)]
+
+
+def sweep(study, out, *extra, check=True):
+    return subprocess.run(
+        command("sweep", study, "--out", out, "--workers", 2, *extra),
+        cwd=ROOT, capture_output=True, text=True, timeout=600, check=check,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def study_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("study") / "tiny.toml"
+    path.write_text(STUDY)
+    return path
+
+
+@pytest.fixture(scope="module")
+def swept(study_file):
+    out = study_file.parent / "out"
+    sweep(study_file, out)
+    return out
+
+
+def _summary(directory):
+    return (directory / "summary.csv").read_bytes()
+
+
+def test_every_variant_is_a_replicate_directory_and_shares_the_runs_it_can(swept):
+    for name in VARIANTS:
+        d = swept / name
+        assert (d / "config.toml").exists() and (d / "summary.csv").exists()
+        assert (d / "report/index.md").exists() and (d / "report/claims.md").exists()
+    assert "epsilon = 0.3" in (swept / "curiosity-eps-0.3/config.toml").read_text()
+    # the visit-definition variant reads the baseline's runs: every run is a link
+    steps_runs = sorted((swept / "visits-steps").glob("*/*/run-*"))
+    assert len(steps_runs) == 8 and all(p.is_symlink() for p in steps_runs)
+    assert all(p.resolve() == (swept / "baseline" / p.relative_to(swept / "visits-steps"))
+               .resolve() for p in steps_runs)  # fmt: skip
+    # the epsilon variant simulates curiosity only
+    eps = swept / "curiosity-eps-0.3"
+    assert len(list(eps.glob("*/curiosity/run-*"))) == 2
+    assert not any(p.is_symlink() for p in eps.glob("*/curiosity/run-*"))
+    assert len(list(eps.glob("*/*/run-*"))) == 8
+    assert all(p.is_symlink() for p in eps.glob("*/*/run-*") if p.parent.name != "curiosity")
+    rel = "medium/curiosity/run-00/evaluations.csv"
+    assert (eps / rel).read_bytes() != (swept / "baseline" / rel).read_bytes()
+    # same runs, another count: the summaries differ
+    assert _summary(swept / "visits-steps") != _summary(swept / "baseline")
+    closest = (swept / "closest.txt").read_text().split()
+    assert len(closest) == 1 and closest[0] in VARIANTS[1:]
+    assert sorted(p.name for p in (swept / "final").iterdir()) == sorted(["baseline", *closest])
+
+
+def test_the_final_stage_equals_a_replicate_run_at_its_budget(swept, tmp_path):
+    out = tmp_path / "rep"
+    subprocess.run(
+        command("replicate", "--out", out, "--arenas", "medium", "--runs", 2,
+                "--evaluations", 5, "--steps", 250),
+        cwd=ROOT, capture_output=True, text=True, timeout=600, check=True,
+    )  # fmt: skip
+    final = swept / "final/baseline"
+    assert _summary(final) == _summary(out)
+    for rel in ("medium/curiosity/run-01", "medium/novelty/run-00"):
+        for name in ("evaluations.csv", "visits.bin", "visits.steps"):
+            assert (final / rel / name).read_bytes() == (out / rel / name).read_bytes()
+
+
+def test_the_study_report_sets_every_variant_beside_the_paper(swept):
+    index = (swept / "report/index.md").read_text()
+    for name in VARIANTS:
+        assert f"[{name}](../{name}/report/index.md)" in index
+    assert "| *paper* | Table 1 |" in index and "## What the numbers say" in index
+    assert "**Closest to Table 1:**" in index and "Hold in every variant" in index
+    data = (swept / "report/p2-all-medium.png").read_bytes()
+    assert data[:4] == b"\x89PNG" and len(data) > 10_000
+    with open(swept / "report/variants.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["variant"] for r in rows if r["stage"] == "stage 1"] == list(VARIANTS)
+    assert {r["stage"] for r in rows} == {"stage 1", "final"}
+    assert all(0 <= float(r["distance"]) <= 100 for r in rows)
+    claims = (swept / "baseline/report/claims.md").read_text()
+    assert "p Holm" in claims and "A12" in claims and "claims hold" in claims
+
+
+def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(study_file, swept, tmp_path):
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen(
+        command("sweep", study_file, "--out", out, "--workers", 2), cwd=ROOT,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 300
+    try:
+        while time.monotonic() < deadline:
+            if list(out.glob("curiosity-eps-0.3/*/curiosity/run-*/state-*.bin")):
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the sweep did not progress")
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the sweep's whole process group
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    assert proc.returncode == 130, err
+    assert "rerun the same command to resume" in err
+    assert _group_gone(proc.pid, within_s=15), _group(proc.pid)  # nothing of it is left
+    assert not (out / "report").exists()
+    sweep(study_file, out)
+    for name in VARIANTS:
+        assert _summary(out / name) == _summary(swept / name), name
+    assert _summary(out / "final/baseline") == _summary(swept / "final/baseline")
+    sessions = (out / "sessions.csv").read_text().splitlines()
+    assert len(sessions) == 3  # header, the stopped session, the resumed one
+
+
+def _group(pgid):
+    out = subprocess.run(["ps", "-eo", "pid,pgid,stat,cmd"], capture_output=True, text=True)
+    return [ln for ln in out.stdout.splitlines() if ln.split()[1:2] == [str(pgid)]]
+
+
+def _group_gone(pgid, within_s):
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_a_different_study_or_a_bad_one_is_refused(study_file, swept, tmp_path):
+    other = tmp_path / "other.toml"
+    other.write_text(STUDY.replace("runs = 2", "runs = 3"))
+    proc = sweep(other, swept, check=False)
+    assert proc.returncode == 2 and "holds a different study (budget, study differ)" in proc.stderr
+    twice = tmp_path / "twice.toml"
+    twice.write_text(STUDY + '[[variant]]\nname = "visits-steps"\n')
+    proc = sweep(twice, tmp_path / "new", check=False)
+    assert proc.returncode == 2 and "two variants are named 'visits-steps'" in proc.stderr
+    assert not (tmp_path / "new").exists()
