@@ -1,5 +1,6 @@
 """``python -m experiments report DIR``: Table 1 beside the paper's, the paper's claims with
-rank tests, what the runs say about the model, and Fig. 3, in ``DIR/report/``.
+rank tests, what the runs say about the model, and Fig. 3, in ``DIR/report/``. On a sweep's
+directory it writes every variant's report and the study's (`analysis.sweep_report`).
 
 DIR is a replicate directory or a swarm's run directory: both hold one run directory per
 robot (``<arena>/<fitness>/run-<NN>``) and a ``config.toml``, and their numbers come from the
@@ -204,7 +205,13 @@ def analyse(root: Path) -> Analysis:
 
 
 def run(args: argparse.Namespace) -> int:
-    write_report(Path(args.directory))
+    root = Path(args.directory)
+    if (root / "sweep.toml").exists():  # a study: every variant's report, and the study's
+        from analysis import sweep
+
+        sweep.report(root)
+        return 0
+    write_report(root)
     return 0
 
 

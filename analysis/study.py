@@ -198,18 +198,21 @@ def _override(data: dict[str, Any], dotted: str, value: Any, where: str) -> None
     table[parts[-1]] = value
 
 
-def load_study(path: str | Path) -> Study:
-    """Read and check a study file; every error names the table, the variant and the key."""
+def load_study(path: str | Path, *, base: str | Path | None = None) -> Study:
+    """Read and check a study file; every error names the table, the variant and the key.
+
+    `base` replaces the file's ``[study] base`` (a sweep directory's copy of the study reads
+    its base from its baseline's config.toml: the base with the budget applied)."""
     path = Path(path)
     data = load_toml(path)
     here = str(path)
     _table(data, here, TABLES)
     study = _table(data.get("study", {}), f"{here} [study]", STUDY_KEYS)
     name = study.get("name", path.stem)
-    base_path = study.get("base")
+    base_path = study.get("base") if base is None else base
     if base_path is not None:
         base_path = (path.parent / base_path).resolve()
-    base_cfg, _ = load_config(base_path)
+    base_cfg, _ = load_config(base_path, extra_sections=("experiment", "meta"))
     base = to_dict(base_cfg)
 
     raw = _table(data.get("budget", {}), f"{here} [budget]", BUDGET_KEYS)

@@ -42,7 +42,7 @@ from analysis import sweep_report
 from analysis.study import BASELINE, Study, Variant, load_study
 from experiments.provenance import meta_table, record_session
 from experiments.replicate import prepare_directory, tasks_of
-from experiments.tasks import execute
+from experiments.tasks import Progress, execute
 from observer.summary import Job, write_summary
 from swarm_protocol.errors import ConfigError
 from swarm_protocol.files import arena_label
@@ -182,21 +182,23 @@ def plan(
 
 def run_stage(
     study: Study, root: Path, variants: list[Variant], *, workers: int, scheduler: str | None,
-    earlier: Path | None = None, desc: str = "study",
+    progress: Progress, earlier: Path | None = None, offset: int = 0, pending: int = 0,
+    desc: str = "study",
 ) -> float:  # fmt: skip
     """Run every variant of a stage to its end, then write each one's summary; the wall
     time."""
     root.mkdir(parents=True, exist_ok=True)
     tasks, owned = plan(study, root, variants, workers=workers, earlier=earlier)
     simulated = sum(owned.values())
-    print(
+    progress.bar.write(
         f"{desc}: {len(variants)} variants, {simulated} runs to simulate of "
         f"{len(variants) * len(study.budget.jobs())} ({study.budget.evaluations} evaluations x "
         f"{study.budget.steps} steps)",
         file=sys.stderr,
     )
+    progress.add(tasks, offset=offset, pending=pending)
     started = time.perf_counter()
-    execute(tasks, workers=workers, scheduler=scheduler, desc=desc)
+    execute(tasks, workers=workers, scheduler=scheduler, progress=progress)
     wall = time.perf_counter() - started
     arenas = {arena_label(a): a for a in study.budget.arenas}
     for v in variants:
@@ -218,39 +220,77 @@ def run(args: argparse.Namespace) -> int:
     record_session(out, resumed)
     print(f"{'resuming' if resumed else 'writing'} {out}: study {study.name!r}", file=sys.stderr)
     walls = {}
+    b = study.budget
+    has_final = study.final_evaluations > b.evaluations
+    # until the final stage's variants are chosen, its size is an estimate: no shared runs
+    final_steps = (1 + study.closest) * len(b.jobs()) * (study.final_evaluations - b.evaluations)
+    progress = Progress(desc="study")
     try:
         walls["stage 1"] = run_stage(
             study, out, list(study.variants), workers=args.workers, scheduler=args.scheduler,
+            progress=progress, pending=final_steps * b.steps if has_final else 0,
             desc="stage 1",
         )  # fmt: skip
         results = sweep_report.analyse_stage(out, list(study.variants))
         chosen = sweep_report.closest(results, study.closest)
         (out / "closest.txt").write_text("\n".join(chosen) + "\n")
         final_variants = []
-        if study.final_evaluations and study.final_evaluations >= study.budget.evaluations:
+        if has_final:
             final = study.at(study.final_evaluations)
             final_variants = [final.variant(n) for n in (BASELINE, *chosen)]
             walls["final stage"] = run_stage(
                 final, out / FINAL, final_variants, workers=args.workers,
-                scheduler=args.scheduler, earlier=out, desc="final stage",
+                scheduler=args.scheduler, progress=progress, earlier=out,
+                offset=b.evaluations, desc="final stage",
             )  # fmt: skip
     except BaseException:
         print(f"\nstopped; rerun the same command to resume {out}", file=sys.stderr)
         raise
+    finally:
+        progress.close()
     (out / "wall_time.txt").write_text(
         "".join(f"{k}: {v:.1f} s\n" for k, v in walls.items())
         + f"in this session, with {args.workers} local worker process(es)"
         + (f" on the Dask cluster at {args.scheduler}" if args.scheduler else "")
         + "\n"
     )
+    write_reports(out, study, results, chosen)
+    print(f"done: {out}/report/index.md", file=sys.stderr)
+    return 0
+
+
+def study_of(out: Path) -> Study:
+    """The study a sweep directory holds, with the budget it ran at (``sweep.toml``)."""
+    if not (out / "sweep.toml").exists() or not (out / BASELINE / "config.toml").exists():
+        raise ConfigError(f"{out}: not a sweep directory (no sweep.toml, or no baseline yet)")
+    with open(out / "sweep.toml", "rb") as fh:
+        saved = tomllib.load(fh)
+    study = load_study(out / "study.toml", base=out / BASELINE / "config.toml")
+    budget = saved["budget"]
+    study = study.with_budget(evaluations=budget["evaluations"], runs=budget["runs"])
+    return study.with_final(saved["final"]["evaluations"])
+
+
+def report(out: Path) -> None:
+    """``experiments report DIR`` on a sweep: every variant's report and the study's."""
+    study = study_of(out)
+    results = sweep_report.analyse_stage(out, list(study.variants))
+    chosen_path = out / "closest.txt"
+    chosen = chosen_path.read_text().split() if chosen_path.exists() else []
+    write_reports(out, study, results, chosen)
+
+
+def write_reports(out: Path, study: Study, results: dict, chosen: list[str]) -> None:
     print("writing the reports ...", file=sys.stderr)
     for v in study.variants:
         single.write_report(out / v.name, results[v.name])
     final_results = {}
-    if final_variants:
-        final_results = sweep_report.analyse_stage(out / FINAL, final_variants)
-        for v in final_variants:
-            single.write_report(out / FINAL / v.name, final_results[v.name])
-    sweep_report.write(out, study, results, chosen, final_results, args=args)
-    print(f"done: {out}/report/index.md", file=sys.stderr)
-    return 0
+    final_names = [n for n in (BASELINE, *chosen) if (out / FINAL / n / "config.toml").exists()]
+    if study.final_evaluations and final_names:
+        final = study.at(study.final_evaluations)
+        final_results = sweep_report.analyse_stage(
+            out / FINAL, [final.variant(n) for n in final_names]
+        )
+        for name, analysis in final_results.items():
+            single.write_report(out / FINAL / name, analysis)
+    sweep_report.write(out, study, results, chosen, final_results)

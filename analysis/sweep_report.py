@@ -15,7 +15,6 @@ side; and the number of those cells where ours lies within the paper's standard 
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import platform
@@ -198,8 +197,6 @@ def write(
     results: dict[str, single.Analysis],
     chosen: list[str],
     final: dict[str, single.Analysis],
-    *,
-    args: argparse.Namespace | None = None,
 ) -> None:
     folder = out / "report"
     folder.mkdir(exist_ok=True)

@@ -27,7 +27,7 @@ import os
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
@@ -42,7 +42,7 @@ from observer.summary import Job
 RETRIES = 2  # a task that raises is run again this many times on a cluster
 POLL_S = 1.0
 
-__all__ = ["Task", "evaluations_done", "execute", "run_task"]
+__all__ = ["Progress", "Task", "evaluations_done", "execute", "run_task"]
 
 
 @dataclass(frozen=True)
@@ -89,23 +89,42 @@ def evaluations_done(root: Path, job: Job) -> int:
     return best
 
 
-class _Progress:
-    """One bar over every task, from the run directories' checkpoints."""
+class Progress:
+    """One bar over every task of a command, from the run directories' checkpoints: the
+    robot-steps left to simulate and the time that leaves. A run counts from `offset`
+    evaluations (a final stage's run starts from stage 1's); `pending` is an estimate of what
+    is still to be planned (a final stage before its variants are chosen)."""
 
-    def __init__(self, tasks: Sequence[Task], *, desc: str = "robot-steps") -> None:
-        self.runs = [(Path(t.root), j, t.config.run.steps, t.config.run.evaluations)
-                     for t in tasks for j in t.jobs]  # fmt: skip
-        total = sum(t.robot_steps for t in tasks)
-        self.done = self._count()
-        # initial: the rate, hence the time left, counts only what this session steps
+    def __init__(self, *, desc: str = "robot-steps", pending: int = 0) -> None:
+        self.runs: list[tuple[Path, Job, int, int, int]] = []
+        self.pending = pending
+        self.done = 0
         self.bar = tqdm(
-            total=total, initial=self.done, unit="step", unit_scale=True, desc=desc,
-            dynamic_ncols=True, disable=not sys.stderr.isatty(), smoothing=0.05,
+            total=pending, unit="step", unit_scale=True, desc=desc, dynamic_ncols=True,
+            disable=not sys.stderr.isatty(), smoothing=0.05,
         )  # fmt: skip
+
+    def add(self, tasks: Sequence[Task], *, offset: int = 0, pending: int = 0) -> None:
+        """Count `tasks`' runs too (what they have already done counts as done, without
+        making the rate look faster); `pending` replaces the estimate of what is to come."""
+        self.runs += [(Path(t.root), j, t.config.run.steps, t.config.run.evaluations, offset)
+                      for t in tasks for j in t.jobs]  # fmt: skip
+        self.pending = pending
+        self.bar.total = self._total()
+        already = self._count() - self.done
+        self.done += already
+        self.bar.n += already  # no update(): a resumed stage's done work is not this rate
+        self.bar.initial += already
+        self.bar.last_print_n = self.bar.n
+        self.bar.refresh()
+
+    def _total(self) -> int:
+        return self.pending + sum((e - off) * steps for _, _, steps, e, off in self.runs)
 
     def _count(self) -> int:
         return sum(
-            min(evaluations_done(root, job), evals) * steps for root, job, steps, evals in self.runs
+            max(0, min(evaluations_done(root, job), evals) - off) * steps
+            for root, job, steps, evals, off in self.runs
         )
 
     def update(self) -> None:
@@ -125,27 +144,30 @@ def execute(
     workers: int,
     scheduler: str | None = None,
     desc: str = "robot-steps",
-    poll: Callable[[], None] | None = None,
+    progress: Progress | None = None,
 ) -> None:
     """Run every task to its end: in `workers` local processes, or on the Dask cluster whose
     scheduler is at `scheduler`. Raises the first task's error (an `OSError` as it is: a full
-    disk is the caller's to report) after stopping the others; Ctrl-C stops them all."""
+    disk is the caller's to report) after stopping the others; Ctrl-C stops them all. The
+    progress shows on `progress` (the caller's, counting these tasks) or a bar of its own."""
     tasks = [t for t in tasks if t.jobs]
-    if not tasks:
-        return
-    progress = _Progress(tasks, desc=desc)
+    own = progress is None
+    if own:
+        progress = Progress(desc=desc)
+        progress.add(tasks)
     try:
-        if scheduler:
-            _on_dask(tasks, scheduler, progress, poll)
-        else:
-            _locally(tasks, workers, progress, poll)
+        if tasks and scheduler:
+            _on_dask(tasks, scheduler, progress)
+        elif tasks:
+            _locally(tasks, workers, progress)
     finally:
-        progress.close()
+        if own:
+            progress.close()
+        else:
+            progress.update()
 
 
-def _locally(
-    tasks: Sequence[Task], workers: int, progress: _Progress, poll: Callable[[], None] | None
-) -> None:
+def _locally(tasks: Sequence[Task], workers: int, progress: Progress) -> None:
     pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))),
                                mp_context=mp.get_context("spawn"))  # fmt: skip
     futures = [pool.submit(run_task, t) for t in tasks]
@@ -154,8 +176,6 @@ def _locally(
         while pending:
             done, pending = wait_futures(pending, timeout=POLL_S, return_when=FIRST_EXCEPTION)
             progress.update()
-            if poll is not None:
-                poll()
             for f in done:
                 f.result()  # raises a task's error here
     except BaseException:
@@ -169,9 +189,7 @@ def _locally(
     pool.shutdown(wait=True)
 
 
-def _on_dask(
-    tasks: Sequence[Task], address: str, progress: _Progress, poll: Callable[[], None] | None
-) -> None:
+def _on_dask(tasks: Sequence[Task], address: str, progress: Progress) -> None:
     from dask.distributed import Client  # only a cluster run needs dask
 
     with Client(address, timeout="30s", set_as_default=False) as client:
@@ -183,8 +201,6 @@ def _on_dask(
                     if state in ("error", "cancelled"):
                         f.result()  # raises the task's error (after its retries) here
                 progress.update()
-                if poll is not None:
-                    poll()
                 if all(state == "finished" for state in states):
                     return
                 time.sleep(POLL_S)
