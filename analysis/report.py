@@ -155,6 +155,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("directory", type=Path)
+    p.add_argument(
+        "--publish",
+        type=Path,
+        default=None,
+        metavar="DEST",
+        help="a sweep: also copy its reports, figures, tables, study file and wall time (not "
+        "its runs) to DEST, with links that work there (docs/results/...)",
+    )
     p.set_defaults(run=run)
 
 
@@ -207,10 +215,14 @@ def analyse(root: Path) -> Analysis:
 def run(args: argparse.Namespace) -> int:
     root = Path(args.directory)
     if (root / "sweep.toml").exists():  # a study: every variant's report, and the study's
-        from analysis import sweep
+        from analysis import sweep, sweep_report
 
         sweep.report(root)
+        if args.publish is not None:
+            sweep_report.publish(root, args.publish)
         return 0
+    if getattr(args, "publish", None) is not None:
+        raise ConfigError(f"{root}: --publish takes a sweep's directory")
     write_report(root)
     return 0
 

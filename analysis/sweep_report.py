@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import shutil
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -301,3 +302,33 @@ def _per_run(a: single.Analysis, arena: str) -> dict[str, list[float]]:
         ):
             out.setdefault(r["fitness"], []).append(float(r["p"]))
     return out
+
+
+PUBLISHED = ("config.toml", "summary.csv", "per_run.csv", "wall_time.txt", "sessions.csv")
+
+
+def publish(out: Path, dest: Path) -> None:
+    """Copy a sweep's results (not its runs) to `dest`, for a repository: the study's report
+    as ``dest/index.md`` (its links made to work there), its figures and tables, the study
+    file, the wall time, and each variant's report, config and summaries."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in sorted((out / "report").iterdir()):
+        if f.name == "index.md":
+            (dest / "index.md").write_text(f.read_text().replace("](../", "]("))
+        elif f.is_file():
+            shutil.copy2(f, dest / f.name)
+    for name in ("study.toml", "sweep.toml", "wall_time.txt", "closest.txt", "sessions.csv"):
+        if (out / name).exists():
+            shutil.copy2(out / name, dest / name)
+    variants = [p for p in sorted(out.iterdir()) if (p / "config.toml").exists()]
+    variants += [p for p in sorted((out / "final").glob("*")) if (p / "config.toml").exists()]
+    for v in variants:
+        target = dest / v.relative_to(out)
+        (target / "report").mkdir(parents=True, exist_ok=True)
+        for f in sorted((v / "report").glob("*")):
+            if f.is_file():
+                shutil.copy2(f, target / "report" / f.name)
+        for name in PUBLISHED:
+            if (v / name).exists():
+                shutil.copy2(v / name, target / name)
+    print(f"published {out} in {dest}")

@@ -110,9 +110,11 @@ class Progress:
         self.runs += [(Path(t.root), j, t.config.run.steps, t.config.run.evaluations, offset)
                       for t in tasks for j in t.jobs]  # fmt: skip
         self.pending = pending
-        self.bar.total = self._total()
         already = self._count() - self.done
         self.done += already
+        if self.bar.disable:  # not a terminal: a disabled tqdm holds no counts
+            return
+        self.bar.total = self._total()
         self.bar.n += already  # no update(): a resumed stage's done work is not this rate
         self.bar.initial += already
         self.bar.last_print_n = self.bar.n

@@ -125,6 +125,29 @@ def test_the_study_report_sets_every_variant_beside_the_paper(swept):
     assert "p Holm" in claims and "A12" in claims and "claims hold" in claims
 
 
+def test_report_on_a_sweep_rewrites_its_reports_and_publishes_them(swept, tmp_path):
+    index = swept / "report/index.md"
+    before = index.read_text()
+    index.unlink()
+    (swept / "baseline/report/claims.md").unlink()
+    dest = tmp_path / "published"
+    proc = subprocess.run(
+        command("report", swept, "--publish", dest),
+        cwd=ROOT, capture_output=True, text=True, timeout=600, check=True,
+    )  # fmt: skip
+    assert "published" in proc.stdout
+    assert index.read_text() == before and (swept / "baseline/report/claims.md").exists()
+    text = (dest / "index.md").read_text()
+    for link in ("baseline/report/index.md", "study.toml", "variants.csv", "p2-all-medium.png"):
+        assert f"]({link})" in text and (dest / link).exists(), link
+    assert "](../" not in text
+    assert (dest / "final/baseline/report/table1.md").exists()
+    assert (dest / "curiosity-eps-0.3/summary.csv").read_bytes() == (
+        swept / "curiosity-eps-0.3/summary.csv"
+    ).read_bytes()
+    assert not list(dest.rglob("evaluations.csv")) and not list(dest.rglob("visits.bin"))
+
+
 def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(study_file, swept, tmp_path):
     out = tmp_path / "stopped"
     proc = subprocess.Popen(
