@@ -5,63 +5,15 @@ import csv
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from tests.analysis.conftest import STUDY, VARIANTS, command, sweep
+
 pytestmark = pytest.mark.processes  # runs the command line
 ROOT = Path(__file__).resolve().parents[2]
-STUDY = """
-[study]
-name = "tiny"
-description = "A tiny study for the tests."
-[budget]
-arenas = ["medium"]
-runs = 2
-evaluations = 4
-steps = 250
-[final]
-evaluations = 5
-closest = 1
-[[variant]]
-name = "baseline"
-[[variant]]
-name = "curiosity-eps-0.3"
-factor = "curiosity epsilon"
-set = { "fitness.curiosity.epsilon" = 0.3 }
-[[variant]]
-name = "visits-steps"
-factor = "visit definition"
-set = { "metrics.visits" = "steps" }
-"""
-VARIANTS = ("baseline", "curiosity-eps-0.3", "visits-steps")
-
-
-def command(name, *args):
-    return [sys.executable, "-m", "experiments", name, *map(str, args)]
-
-
-def sweep(study, out, *extra, check=True):
-    return subprocess.run(
-        command("sweep", study, "--out", out, "--workers", 2, *extra),
-        cwd=ROOT, capture_output=True, text=True, timeout=600, check=check,
-    )  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def study_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("study") / "tiny.toml"
-    path.write_text(STUDY)
-    return path
-
-
-@pytest.fixture(scope="module")
-def swept(study_file):
-    out = study_file.parent / "out"
-    sweep(study_file, out)
-    return out
 
 
 def _summary(directory):

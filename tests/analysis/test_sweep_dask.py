@@ -12,13 +12,11 @@ from pathlib import Path
 import pytest
 
 from operations.processes import free_port
-from tests.analysis.test_sweep import STUDY, VARIANTS, command
+from tests.analysis.conftest import VARIANTS, command
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
-# long enough that a worker is killed in the middle of a task, not between two
-LONGER = STUDY.replace("steps = 250", "steps = 1500")
 
 
 def _start(args, log):
@@ -47,14 +45,8 @@ def _busy_worker(address, pids):
     return None
 
 
-def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(tmp_path):
-    study = tmp_path / "study.toml"
-    study.write_text(LONGER)
-    local = tmp_path / "local"
-    subprocess.run(
-        command("sweep", study, "--out", local, "--workers", 2),
-        cwd=ROOT, capture_output=True, text=True, timeout=600, check=True,
-    )  # fmt: skip
+def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(study_file, swept, tmp_path):
+    study, local = study_file, swept  # the same study, swept locally
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     logs = tmp_path / "logs"

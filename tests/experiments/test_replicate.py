@@ -137,7 +137,8 @@ def test_report_writes_table1_claims_model_and_figures(small_run):
     assert "35.78 (9.04)" in table and "47.24 (3.75)" in table
     claims = (folder / "claims.md").read_text()
     assert claims.count("| yes |") + claims.count("| no |") >= 30
-    assert "novelty > curiosity" in claims and "comparisons hold" in claims
+    assert "novelty > curiosity" in claims and "claims hold" in claims and "comparisons)" in claims
+    assert "| p Holm | A12 |" in claims
     model = (folder / "model.md").read_text()
     assert model.count("| medium |") == 4 and model.count("| hard |") == 4
     for name in ("fig3-medium.png", "fig3-hard.png", "fitness-medium.png", "fitness-hard.png"):
