@@ -222,6 +222,7 @@ def write(
         "",
         study.description.strip(),
         "",
+        *_pilot(study),
         f"- budget: {', '.join(b.arenas)} x {', '.join(b.fitnesses)}; {b.runs} runs x "
         f"{b.evaluations} evaluations x {b.steps} steps, seed {b.seed}; every variant changes "
         f"one factor of the baseline",
@@ -289,6 +290,25 @@ def write(
     ]
     (folder / "index.md").write_text("\n".join(lines))
     print(f"wrote {folder}/index.md")
+
+
+def _pilot(study: Study) -> list[str]:
+    """A paragraph when the sweep ran at another budget than its study file's (a pilot)."""
+    written = tomllib.loads(study.text)
+    evaluations = written.get("budget", {}).get("evaluations", 1000)
+    final = written.get("final", {}).get("evaluations", 0)
+    if (evaluations, final) == (study.budget.evaluations, study.final_evaluations):
+        return []
+    return [
+        f"**A pilot.** This sweep ran at {study.budget.evaluations} evaluations a run (final "
+        f"stage: {study.final_evaluations or 'none'}), not the study file's {evaluations} "
+        f"(final stage: {final or 'none'}). The paper's Table 1 counts 2000 individuals a "
+        "run: p(l) of all individuals grows with their number and the best 100 are chosen "
+        "among fewer, so the distances to Table 1 here are larger than at the paper's budget "
+        "for every variant alike; the comparisons between variants and the claims are what "
+        "this budget can say.",
+        "",
+    ]
 
 
 def _per_run(a: single.Analysis, arena: str) -> dict[str, list[float]]:

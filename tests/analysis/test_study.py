@@ -113,3 +113,16 @@ def test_a_bad_budget_is_refused(tmp_path, budget, message):
     head = head.replace("[budget]\n", f"[budget]\n{budget}\n")
     with pytest.raises(SwarmError, match=message):  # a ConfigError, or the arena's own error
         _study(tmp_path, '[[variant]]\nname = "baseline"\n', head=head)
+
+
+def test_a_sweep_at_another_budget_says_it_is_a_pilot(tmp_path):
+    from analysis.sweep_report import _pilot
+
+    study = _study(tmp_path, '[final]\nevaluations = 6\n[[variant]]\nname = "baseline"\n')
+    assert _pilot(study) == []
+    pilot = study.with_budget(evaluations=2).with_final(4)
+    text = " ".join(_pilot(pilot))
+    assert "A pilot" in text and "2 evaluations" in text and "study file's 3" in text
+    assert pilot.variant("baseline").config.run.evaluations == 2
+    with pytest.raises(ConfigError, match="fewer than the budget"):
+        study.with_final(2)
