@@ -37,7 +37,6 @@ from pathlib import Path
 
 import tomli_w
 
-from analysis import report as single
 from analysis import sweep_report
 from analysis.study import BASELINE, Study, Variant, load_study
 from experiments.provenance import meta_table, record_session
@@ -231,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
             progress=progress, pending=final_steps * b.steps if has_final else 0,
             desc="stage 1",
         )  # fmt: skip
+        print("writing the variants' reports ...", file=sys.stderr)
         results = sweep_report.analyse_stage(out, list(study.variants))
         chosen = sweep_report.closest(results, study.closest)
         (out / "closest.txt").write_text("\n".join(chosen) + "\n")
@@ -281,9 +281,8 @@ def report(out: Path) -> None:
 
 
 def write_reports(out: Path, study: Study, results: dict, chosen: list[str]) -> None:
-    print("writing the reports ...", file=sys.stderr)
-    for v in study.variants:
-        single.write_report(out / v.name, results[v.name])
+    """The final stage's variants' reports, then the study's (stage 1's variants have theirs,
+    from `analyse_stage`)."""
     final_results = {}
     final_names = [n for n in (BASELINE, *chosen) if (out / FINAL / n / "config.toml").exists()]
     if study.final_evaluations and final_names:
@@ -291,6 +290,4 @@ def write_reports(out: Path, study: Study, results: dict, chosen: list[str]) -> 
         final_results = sweep_report.analyse_stage(
             out / FINAL, [final.variant(n) for n in final_names]
         )
-        for name, analysis in final_results.items():
-            single.write_report(out / FINAL / name, analysis)
     sweep_report.write(out, study, results, chosen, final_results)

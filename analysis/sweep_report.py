@@ -54,7 +54,15 @@ def distance(summary: list[dict], side: float) -> Distance:
 
 
 def analyse_stage(root: Path, variants: list[Variant]) -> dict[str, single.Analysis]:
-    return {v.name: single.analyse(root / v.name) for v in variants}
+    """Each variant's numbers and its own report (``<variant>/report/``), one variant at a
+    time: a variant's runs are let go once its report is written (a study's runs together
+    would not fit in memory at the paper's budget); what the study's report needs stays."""
+    out = {}
+    for v in variants:
+        a = single.write_report(root / v.name)
+        a.runs = []
+        out[v.name] = a
+    return out
 
 
 def closest(results: dict[str, single.Analysis], count: int) -> list[str]:
