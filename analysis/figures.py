@@ -103,11 +103,15 @@ def by_variant(
     """p(2) of all individuals by variant, one panel per fitness: a box per variant over its
     runs, the paper's mean (dashed) and standard deviation (band)."""
     names = list(values)
+    cols = len(fitnesses) if len(names) <= 6 else min(2, len(fitnesses))  # many: 2 x 2 panels
+    rows = -(-len(fitnesses) // cols)
     fig, axes = plt.subplots(
-        1, len(fitnesses), figsize=(0.42 * len(names) * len(fitnesses) + 1.5, 3.6),
+        rows, cols, figsize=(cols * (0.38 * len(names) + 0.9) + 0.6, 3.4 * rows + 0.3),
         squeeze=False, sharey=True,
     )  # fmt: skip
-    for ax, fit in zip(axes[0], fitnesses, strict=True):
+    for ax in axes.ravel()[len(fitnesses) :]:
+        ax.set_visible(False)
+    for ax, fit in zip(axes.ravel(), fitnesses, strict=False):
         data = [values[n].get(fit, []) for n in names]
         ax.boxplot(data, widths=0.6, showfliers=True, medianprops={"color": "tab:blue"})
         ref = paper.get(fit)
@@ -116,7 +120,8 @@ def by_variant(
             ax.axhline(ref[0], color="tab:orange", linestyle="--", linewidth=1.2)
         ax.set_xticks(range(1, len(names) + 1), names, rotation=70, fontsize=7)
         ax.set_title(fit.capitalize(), fontsize=10)
-    axes[0, 0].set_ylabel("p(2), all individuals (%)")
+    for row in axes:
+        row[0].set_ylabel("p(2), all individuals (%)")
     fig.suptitle(f"{arena_name} arena: p(2) of all individuals by variant (paper: orange)",
                  fontsize=11)  # fmt: skip
     fig.tight_layout()
