@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -9,8 +10,24 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from PIL import Image
 
 from world_server.arena import Arena, CellGrid
+
+PALETTE = 128  # colours of a saved figure: line art needs few, and the file is 2-3x smaller
+
+
+def save(fig: plt.Figure, path: Path, *, dpi: int) -> None:
+    """Write `fig` as a PNG of at most `PALETTE` colours (reports are kept in repositories:
+    docs/results holds dozens of them), and close it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    quantize(Image.open(buf)).save(path, format="PNG", optimize=True)
+
+
+def quantize(image: Image.Image) -> Image.Image:
+    return image.convert("RGB").quantize(colors=PALETTE, method=Image.Quantize.MEDIANCUT)
 
 
 def _walls(ax: plt.Axes, arena: Arena) -> None:
@@ -67,8 +84,7 @@ def visit_maps(
         fontsize=11,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save(fig, path, dpi=130)
 
 
 def fitness_curves(path: Path, arena_name: str, curves: dict[str, np.ndarray]) -> None:
@@ -89,8 +105,7 @@ def fitness_curves(path: Path, arena_name: str, curves: dict[str, np.ndarray]) -
     axes[0, 0].set_ylabel("fitness (median, quartiles)")
     fig.suptitle(f"{arena_name} arena: fitness over evaluations", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save(fig, path, dpi=120)
 
 
 def by_variant(
@@ -125,5 +140,4 @@ def by_variant(
     fig.suptitle(f"{arena_name} arena: p(2) of all individuals by variant (paper: orange)",
                  fontsize=11)  # fmt: skip
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save(fig, path, dpi=130)
