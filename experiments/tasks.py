@@ -172,8 +172,9 @@ def execute(
 def _locally(tasks: Sequence[Task], workers: int, progress: Progress) -> None:
     pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))),
                                mp_context=mp.get_context("spawn"))  # fmt: skip
-    futures = [pool.submit(run_task, t) for t in tasks]
+    futures = []
     try:
+        futures += [pool.submit(run_task, t) for t in tasks]  # a Ctrl-C here stops them too
         pending = set(futures)
         while pending:
             done, pending = wait_futures(pending, timeout=POLL_S, return_when=FIRST_EXCEPTION)
