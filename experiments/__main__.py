@@ -4,6 +4,7 @@ line."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from analysis import report, sweep
@@ -15,6 +16,9 @@ from swarm_protocol.files import EXIT_WRITE_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Ctrl-C stops every command, also when its shell started it with SIGINT ignored (a
+    # background job of a script, nohup): Python leaves an ignored SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     parser = argparse.ArgumentParser(prog="python -m experiments", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench.add_parser(sub)
