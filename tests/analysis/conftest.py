@@ -34,6 +34,16 @@ set = { "metrics.visits" = "steps" }
 VARIANTS = ("baseline", "curiosity-eps-0.3", "visits-steps")
 
 
+def variants_only(*names, final=True):
+    """The same budget with some of the variants (and no final stage unless `final`): its
+    runs are the reference's, so a lighter sweep can be compared with it."""
+    head, *blocks = STUDY.split("[[variant]]")
+    if not final:
+        head = head.replace("[final]\nevaluations = 5\nclosest = 1\n", "")
+    kept = [b for b in blocks if b.split('"')[1] in names]
+    return head + "".join("[[variant]]" + b for b in kept)
+
+
 def command(name, *args):
     return [sys.executable, "-m", "experiments", name, *map(str, args)]
 

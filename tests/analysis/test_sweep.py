@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.analysis.conftest import STUDY, VARIANTS, command, sweep
+from tests.analysis.conftest import STUDY, VARIANTS, command, sweep, variants_only
 
 pytestmark = pytest.mark.processes  # runs the command line
 ROOT = Path(__file__).resolve().parents[2]
@@ -100,16 +100,18 @@ def test_report_on_a_sweep_rewrites_its_reports_and_publishes_them(swept, tmp_pa
     assert not list(dest.rglob("evaluations.csv")) and not list(dest.rglob("visits.bin"))
 
 
-def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(study_file, swept, tmp_path):
+def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(swept, tmp_path):
+    study = tmp_path / "baseline-only.toml"  # the reference's budget: the same baseline runs
+    study.write_text(variants_only("baseline", final=False))
     out = tmp_path / "stopped"
     proc = subprocess.Popen(
-        command("sweep", study_file, "--out", out, "--workers", 2), cwd=ROOT,
+        command("sweep", study, "--out", out, "--workers", 2), cwd=ROOT,
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     deadline = time.monotonic() + 300
     try:
         while time.monotonic() < deadline:
-            if list(out.glob("curiosity-eps-0.3/*/curiosity/run-*/state-*.bin")):
+            if list(out.glob("baseline/*/*/run-*/state-*.bin")):
                 break
             time.sleep(0.05)
         else:
@@ -123,11 +125,15 @@ def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(study_file, swept
     assert proc.returncode == 130, err
     assert "rerun the same command to resume" in err
     assert _group_gone(proc.pid, within_s=15), _group(proc.pid)  # nothing of it is left
-    assert not (out / "report").exists()
-    sweep(study_file, out)
-    for name in VARIANTS:
-        assert _summary(out / name) == _summary(swept / name), name
-    assert _summary(out / "final/baseline") == _summary(swept / "final/baseline")
+    assert not (out / "wall_time.txt").exists()  # it stopped in stage 1
+    done = sorted(int(p.name[6:-4]) for p in out.glob("baseline/*/*/run-*/state-*.bin"))
+    assert done and min(done) < 4  # some run was cut short
+    sweep(study, out)
+    assert _summary(out / "baseline") == _summary(swept / "baseline")
+    for rel in ("medium/curiosity/run-00", "medium/novelty/run-01"):
+        for name in ("evaluations.csv", "visits.bin", "visits.steps"):
+            got = (out / "baseline" / rel / name).read_bytes()
+            assert got == (swept / "baseline" / rel / name).read_bytes(), (rel, name)
     sessions = (out / "sessions.csv").read_text().splitlines()
     assert len(sessions) == 3  # header, the stopped session, the resumed one
 

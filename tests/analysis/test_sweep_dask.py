@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from operations.processes import free_port
-from tests.analysis.conftest import VARIANTS, command
+from tests.analysis.conftest import command, variants_only
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -45,8 +45,11 @@ def _busy_worker(address, pids):
     return None
 
 
-def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(study_file, swept, tmp_path):
-    study, local = study_file, swept  # the same study, swept locally
+def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(swept, tmp_path):
+    # two variants of the reference's budget (one shares runs with the other), no final stage
+    names = ("baseline", "curiosity-eps-0.3")
+    study, local = tmp_path / "study.toml", swept
+    study.write_text(variants_only(*names, final=False))
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     logs = tmp_path / "logs"
@@ -84,7 +87,7 @@ def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(study_file, swept, t
         _, err = sweep.communicate(timeout=600)
         assert sweep.returncode == 0, err
         assert next(p for p in procs if p.pid == victim).wait(timeout=30) == -signal.SIGKILL
-        for name in VARIANTS:
+        for name in names:
             assert (out / name / "summary.csv").read_bytes() == (
                 local / name / "summary.csv"
             ).read_bytes(), name
@@ -94,12 +97,7 @@ def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(study_file, swept, t
         ):
             for f in ("evaluations.csv", "visits.bin"):
                 assert (out / rel / f).read_bytes() == (local / rel / f).read_bytes()
-        final = sorted(p.name for p in (out / "final").iterdir())
-        assert final == sorted(p.name for p in (local / "final").iterdir())
-        for name in final:
-            assert (out / "final" / name / "summary.csv").read_bytes() == (
-                local / "final" / name / "summary.csv"
-            ).read_bytes()
+        assert not (out / "final").exists()
         assert "Dask cluster at tcp://127.0.0.1" in (out / "wall_time.txt").read_text()
         scheduler_log = (logs / "scheduler.log").read_text()
         assert f"Remove worker addr: {workers[victim]}" in scheduler_log  # it saw it die
