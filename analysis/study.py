@@ -44,7 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from experiments.config import ExperimentConfig, load_config, to_toml
+from experiments.config import ExperimentConfig, load_config
 from observer.summary import Job
 from robot_agent.fitness import FITNESSES
 from swarm_protocol.config import build, load_toml, to_dict
@@ -115,7 +115,6 @@ class Study:
     description: str
     path: Path
     text: str  # the study file as written: copied into the output directory
-    base: dict[str, Any]  # the base config's tables (resolved: every key)
     budget: Budget
     final_evaluations: int
     closest: int
@@ -145,9 +144,6 @@ class Study:
                 f"{self.budget.evaluations}; the final stage continues the study's runs"
             )
         return dataclasses.replace(self, final_evaluations=evaluations)
-
-    def base_toml(self) -> str:
-        return to_toml(build(ExperimentConfig, self.base, where=str(self.path)))
 
 
 def _table(data: Any, where: str, allowed: set[str]) -> dict[str, Any]:
@@ -278,6 +274,6 @@ def load_study(path: str | Path, *, base: str | Path | None = None) -> Study:
     if BASELINE not in seen:
         raise ConfigError(f"{here}: a study needs a variant named {BASELINE!r} (the defaults)")
     return Study(
-        name, str(study.get("description", "")), path, path.read_text(), base, budget,
+        name, str(study.get("description", "")), path, path.read_text(), budget,
         final_evaluations, closest, tuple(variants),
     )  # fmt: skip

@@ -175,7 +175,7 @@ def plan(
                 _seed(directory, job, earlier / v.name)
             owned.append(job)
         owned_count[v.name] = len(owned)
-        tasks += tasks_of(owned, v.config, directory, workers=workers, label=v.name)
+        tasks += tasks_of(owned, v.config, directory, workers=workers)
     return tasks, owned_count
 
 

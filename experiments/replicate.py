@@ -187,15 +187,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def tasks_of(
-    jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int, record: bool = False,
-    label: str = "",
-) -> list[Task]:  # fmt: skip
+    jobs: list[Job], cfg: ExperimentConfig, root: Path, *, workers: int, record: bool = False
+) -> list[Task]:
     """The experiment's runs as tasks: `partition`'s batches, split by arena."""
     tasks = []
     for chunk in partition(jobs, workers, shared=cfg.world.mode == "shared"):
         for arena in dict.fromkeys(j.arena for j in chunk):
             batch = tuple(j for j in chunk if j.arena == arena)
-            tasks.append(Task(cfg, str(root), batch, record=record, label=label))
+            tasks.append(Task(cfg, str(root), batch, record=record))
     return tasks
 
 

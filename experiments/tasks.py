@@ -53,7 +53,6 @@ class Task:
     root: str
     jobs: tuple[Job, ...]
     record: bool = False
-    label: str = ""  # what the progress bar names (a sweep's variant)
 
     @property
     def robot_steps(self) -> int:
