@@ -1,6 +1,7 @@
 """The networked swarm with real processes: a launch, its recording, equivalence with the
 in-process runner, an agent killed with -9, garbage on every key."""
 
+import contextlib
 import csv
 import json
 import os
@@ -465,8 +466,11 @@ def _share_every_config(directory):
 
 
 def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launched):
-    """Every subscribed key flooded with garbage at 10x its normal rate for 10 seconds."""
+    """Every subscribed key flooded with garbage at 10x its normal rate for 10 seconds: ten
+    garbage acts and senses for every tick the world makes meanwhile, ten for every snapshot,
+    ten a second on the once-a-second keys."""
     from swarm_protocol import codec
+    from swarm_protocol.errors import MessageError
     from swarm_protocol.keys import Keys
     from swarm_protocol.node import SessionOptions, open_session
 
@@ -479,42 +483,66 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
     session = open_session(SessionOptions("client", connect=(info["endpoint"],)))
-    statuses = []
-    sub = session.declare_subscriber(
-        keys.status, lambda s: statuses.append(codec.decode(s.payload.to_bytes(), "status"))
-    )
+    statuses = []  # (arrival, status)
+
+    def on_status(sample):
+        with contextlib.suppress(MessageError):  # our own garbage: the status key is flooded too
+            statuses.append((time.monotonic(), codec.decode(sample.payload.to_bytes(), "status")))
+
+    sub = session.declare_subscriber(keys.status, on_status)
     wait_for(
-        lambda: any(s.ticks_per_s > 0 and len(s.robot_ids) == 2 for s in statuses),
+        lambda: any(s.ticks_per_s > 0 and len(s.robot_ids) == 2 for _, s in statuses),
         60,
         "the normal tick rate",
     )
-    tick_rate = max(s.ticks_per_s for s in statuses)
-    # normal rates: senses and acts once a tick, snapshots every 10 ticks, the rest (status,
-    # evaluation reports, traces, tables) about once a second
-    normal = {
-        keys.act("agent-0"): tick_rate,
-        keys.act("agent-1"): tick_rate,
-        keys.sense("agent-0"): tick_rate,
-        keys.sense("agent-1"): tick_rate,
-        keys.act("intruder"): tick_rate,
-        keys.snapshot: tick_rate / 10,
+
+    def tick_at(when):
+        """The world's tick at monotonic time `when`, interpolated between its statuses."""
+        (t_a, a), (t_b, b) = next(
+            (statuses[i], statuses[i + 1])
+            for i in range(len(statuses) - 1)
+            if statuses[i][0] <= when <= statuses[i + 1][0]
+        )
+        return a.tick + (b.tick - a.tick) * (when - t_a) / (t_b - t_a)
+
+    # normal rates, per tick: senses and acts once a tick, snapshots every 10 ticks; per
+    # second: status, evaluation reports, traces, tables (about once a second)
+    per_tick = {
+        keys.act("agent-0"): 1.0,
+        keys.act("agent-1"): 1.0,
+        keys.sense("agent-0"): 1.0,
+        keys.sense("agent-1"): 1.0,
+        keys.act("intruder"): 1.0,
+        keys.snapshot: 0.1,
     }
-    for key in (keys.eval(0), keys.eval(1), keys.trace(0), keys.trace(1), keys.sms(0), keys.status):
-        normal[key] = 1.0
-    pubs = {key: session.declare_publisher(key) for key in normal}
+    per_second = {
+        key: 1.0 for key in (keys.eval(0), keys.eval(1), keys.trace(0), keys.trace(1), keys.sms(0))
+    }
+    per_second[keys.status] = 1.0
+    pubs = {key: session.declare_publisher(key) for key in (*per_tick, *per_second)}
     rng = np.random.default_rng(1)
     garbage = [rng.bytes(n) for n in (1, 17, 256, 4096)] + [codec.packb({"v": 1})]
-    sent = dict.fromkeys(normal, 0)
+    sent = dict.fromkeys(pubs, 0)
     t0 = time.monotonic()
+    # paced on the world's own progress: its last tick rate, integrated over the flood (the
+    # flood takes CPU from the world, and on a loaded machine its rate falls)
+    ticks = 0.0
+    last = t0
     try:
-        while (elapsed := time.monotonic() - t0) < 10 and proc.poll() is None:
+        while (now := time.monotonic()) - t0 < 10 and proc.poll() is None:
+            ticks += statuses[-1][1].ticks_per_s * (now - last)
+            last = now
             for key, pub in pubs.items():
-                while sent[key] < int(10 * normal[key] * elapsed):
+                due = 10 * (
+                    per_tick[key] * ticks if key in per_tick else per_second[key] * (now - t0)
+                )
+                while sent[key] < int(due):
                     pub.put(garbage[sent[key] % len(garbage)])
                     sent[key] += 1
             time.sleep(0.001)
-        elapsed = time.monotonic() - t0
+        t1 = time.monotonic()
         assert proc.poll() is None, "the run ended before the flood did"
+        wait_for(lambda: statuses[-1][0] > t1, 10, "a status after the flood")
     finally:
         for pub in pubs.values():
             pub.undeclare()
@@ -522,8 +550,11 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
         session.close()
     _, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr[-3000:]
+    flood_ticks = tick_at(t1) - tick_at(t0)
+    assert flood_ticks > 0
     for key, n in sent.items():  # we did flood every key at about 10x its rate
-        assert n >= 0.8 * 10 * normal[key] * elapsed, key
+        due = per_tick[key] * flood_ticks if key in per_tick else per_second[key] * (t1 - t0)
+        assert n >= 0.8 * 10 * due, (key, n, due)
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
     assert got == [(r, e) for r in range(2) for e in range(6)]
     summary = json.loads((out / "summary.json").read_text())
