@@ -549,6 +549,7 @@ def index_md(root: Path, extras: dict, jobs: list, figures: list[str], elapsed: 
         f"- runs: {_what(jobs, extras, model)}",
         f"- command: `{meta.get('command', '?')}`",
         f"- commit: `{meta.get('git_commit', '?')}`, created {meta.get('created', '?')}",
+        *(f"- {change}" for change in meta.get("history", [])),
         f"- wall time of the runs: {wall}; this report: {elapsed:.0f} s",
         *_sessions_lines(root),
         f"- run budget: {model['run']['evaluations']} evaluations x "

@@ -28,6 +28,7 @@ reads like any other. The runs are tasks (`experiments.tasks`): in local process
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import shutil
 import sys
@@ -39,9 +40,15 @@ import tomli_w
 
 from analysis import sweep_report
 from analysis.study import BASELINE, Study, Variant, load_study
-from experiments.provenance import meta_table, record_session
+from experiments.provenance import (
+    check_directory,
+    extended_meta,
+    meta_table,
+    read_sessions,
+    record_session,
+)
 from experiments.replicate import prepare_directory, tasks_of
-from experiments.tasks import Progress, execute
+from experiments.tasks import Progress, evaluations_done, execute
 from observer.summary import Job, write_summary
 from swarm_protocol.errors import ConfigError
 from swarm_protocol.files import arena_label
@@ -97,33 +104,49 @@ def study_table(study: Study) -> dict:
     }
 
 
-def prepare(out: Path, study: Study, *, force: bool) -> bool:
-    """Create or check DIR; True when resuming the same study."""
-    path = out / "sweep.toml"
+def prepare(out: Path, study: Study, *, force: bool) -> str:
+    """Create or check DIR: ``"new"``, ``"resume"`` (the same study), or ``"extend"``: the same
+    study at a larger budget (more evaluations a run, or another final stage), whose runs
+    continue from their checkpoints. Extended, the smaller budget's report and choice of
+    variants are removed (they are made again), and sweep.toml's ``[meta] history`` records
+    the change."""
     new = study_table(study)
     new["budget"] = {k: list(v) if isinstance(v, tuple) else v for k, v in new["budget"].items()}
-    if path.exists():
-        with open(path, "rb") as fh:
+    state, meta = check_directory(
+        out, "sweep.toml", new, force=force, what="study", grows=_larger_budget
+    )
+    if state == "resume":
+        return state
+    if state == "extend":
+        with open(out / "sweep.toml", "rb") as fh:
             old = tomllib.load(fh)
-        old.pop("meta", None)
-        if old == new:
-            return True
-        if not force:
-            diff = sorted(k for k in new if old.get(k) != new.get(k))
-            raise ConfigError(
-                f"{out} holds a different study ({', '.join(diff)} differ); choose another "
-                f"--out, or --force to overwrite it"
-            )
-        shutil.rmtree(out)
-    elif out.exists() and any(out.iterdir()) and not force:
-        raise ConfigError(
-            f"{out} exists and is not a sweep directory; use --force or another --out"
+        before, after = old["budget"]["evaluations"], study.budget.evaluations
+        meta = extended_meta(
+            meta,
+            f"extended from {before} to {after} evaluations a run, final stage "
+            f"{old['final']['evaluations']} to {study.final_evaluations}",
         )
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "study.toml").write_text(study.text)
-    meta = meta_table(study.budget.seed, study.budget.runs)
-    path.write_text(tomli_w.dumps({**new, "meta": meta}))
-    return False
+        (out / "closest.txt").unlink(missing_ok=True)
+        shutil.rmtree(out / "report", ignore_errors=True)
+        if study.final_evaluations < old["final"]["evaluations"]:
+            shutil.rmtree(out / FINAL, ignore_errors=True)  # its runs are past the new budget
+    else:
+        (out / "study.toml").write_text(study.text)
+        meta = meta_table(study.budget.seed, study.budget.runs)
+    (out / "sweep.toml").write_text(tomli_w.dumps({**new, "meta": meta}))
+    return state
+
+
+def _larger_budget(old: dict, new: dict) -> bool:
+    """Whether `new` is the study `old` with more evaluations a run (or as many) and any
+    final stage."""
+    before = old.get("budget", {}).get("evaluations")
+    after = new["budget"]["evaluations"]
+    return (
+        isinstance(before, int)
+        and before <= after
+        and {**old, "budget": {**old["budget"], "evaluations": after}, "final": new["final"]} == new
+    )
 
 
 def _link(directory: Path, job: Job, owner: Path) -> None:
@@ -143,13 +166,18 @@ def _link(directory: Path, job: Job, owner: Path) -> None:
 
 def _seed(directory: Path, job: Job, earlier: Path) -> None:
     """Start a final-stage run from stage 1's run (its files up to its last checkpoint):
-    resumed, it continues exactly as the same run would have without stopping."""
+    resumed, it continues exactly as the same run would have without stopping. A final run
+    behind stage 1's (a study extended to a larger budget) starts again from stage 1's."""
     dst, src = job.directory(directory), job.directory(earlier)
-    if dst.exists() or not src.exists():
+    if not src.exists() or (
+        dst.exists() and evaluations_done(directory, job) >= evaluations_done(earlier, job)
+    ):
         return
     tmp = dst.with_name(dst.name + ".seeding")
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(src.resolve(), tmp, ignore=shutil.ignore_patterns("*.tmp", "recording*"))
+    if dst.exists():
+        shutil.rmtree(dst)
     tmp.rename(dst)
 
 
@@ -179,13 +207,77 @@ def plan(
     return tasks, owned_count
 
 
+WALL_FIELDS = ("session_started_utc", "stage", "evaluations", "seconds", "ended", "workers",
+               "scheduler")  # fmt: skip
+
+
+class WallTimes:
+    """The study's wall time, stage by stage and session by session, in ``wall_times.csv``
+    (a stage cut short by Ctrl-C or a crash counts too, as ``interrupted``); ``wall_time.txt``
+    sums it up."""
+
+    def __init__(self, out: Path, *, workers: int, scheduler: str | None) -> None:
+        self.path = out / "wall_times.csv"
+        self.out = out
+        self.session = read_sessions(out)[-1]["started_utc"]
+        self.workers, self.scheduler = workers, scheduler or ""
+        if not self.path.exists():
+            self._write_rows(self._older_layout())
+
+    def _older_layout(self) -> list[dict]:
+        """A sweep directory of an older version kept only wall_time.txt ("stage 1: 3944.6 s"
+        lines, its one session's): its figures, as that session's rows."""
+        old = self.out / "wall_time.txt"
+        sessions = read_sessions(self.out)
+        if not old.exists() or len(sessions) < 2:
+            return []
+        rows = []
+        for line in old.read_text().splitlines():
+            stage, _, rest = line.partition(": ")
+            if stage in ("stage 1", "final stage") and rest.endswith(" s"):
+                rows.append({"session_started_utc": sessions[-2]["started_utc"], "stage": stage,
+                             "evaluations": "", "seconds": rest[:-2], "ended": "complete",
+                             "workers": "", "scheduler": ""})  # fmt: skip
+        return rows
+
+    def _write_rows(self, rows: list[dict]) -> None:
+        new = not self.path.exists()
+        with open(self.path, "a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=WALL_FIELDS)
+            if new:
+                writer.writeheader()
+            writer.writerows(rows)
+
+    def record(self, stage: str, evaluations: int, seconds: float, *, complete: bool) -> None:
+        self._write_rows([{
+            "session_started_utc": self.session, "stage": stage, "evaluations": evaluations,
+            "seconds": f"{seconds:.1f}", "ended": "complete" if complete else "interrupted",
+            "workers": self.workers, "scheduler": self.scheduler,
+        }])  # fmt: skip
+
+    def summary(self) -> str:
+        with open(self.path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        totals: dict[str, float] = {}
+        for r in rows:
+            totals[r["stage"]] = totals.get(r["stage"], 0.0) + float(r["seconds"])
+        sessions = len({r["session_started_utc"] for r in rows})
+        where = f"the Dask cluster at {self.scheduler}" if self.scheduler else (
+            f"{self.workers} local worker process(es)")  # fmt: skip
+        return (
+            "".join(f"{stage}: {t:.1f} s\n" for stage, t in totals.items())
+            + f"in all: {sum(totals.values()):.1f} s over {sessions} session(s) "
+            f"(wall_times.csv); the last with {where}\n"
+        )
+
+
 def run_stage(
     study: Study, root: Path, variants: list[Variant], *, workers: int, scheduler: str | None,
-    progress: Progress, earlier: Path | None = None, offset: int = 0, pending: int = 0,
-    desc: str = "study",
-) -> float:  # fmt: skip
-    """Run every variant of a stage to its end, then write each one's summary; the wall
-    time."""
+    progress: Progress, walls: WallTimes, earlier: Path | None = None, offset: int = 0,
+    pending: int = 0, desc: str = "stage 1",
+) -> None:  # fmt: skip
+    """Run every variant of a stage to its end, then write each one's summary; the stage's
+    wall time goes to `walls`, also when it is cut short."""
     root.mkdir(parents=True, exist_ok=True)
     tasks, owned = plan(study, root, variants, workers=workers, earlier=earlier)
     simulated = sum(owned.values())
@@ -197,8 +289,13 @@ def run_stage(
     )
     progress.add(tasks, offset=offset, pending=pending)
     started = time.perf_counter()
-    execute(tasks, workers=workers, scheduler=scheduler, progress=progress)
-    wall = time.perf_counter() - started
+    complete = False
+    try:
+        execute(tasks, workers=workers, scheduler=scheduler, progress=progress)
+        complete = True
+    finally:
+        wall = time.perf_counter() - started
+        walls.record(desc, study.budget.evaluations, wall, complete=complete)
     arenas = {arena_label(a): a for a in study.budget.arenas}
     for v in variants:
         directory = root / v.name
@@ -209,38 +306,39 @@ def run_stage(
             f"(see the study's wall_time.txt); this variant computed {owned[v.name]} runs and "
             f"shares {shared} with an earlier variant\n"
         )
-    return wall
 
 
 def run(args: argparse.Namespace) -> int:
     study = resolve(args)
     out = args.out or Path("runs") / time.strftime(f"sweep-{study.name}-%Y%m%d-%H%M%S")
-    resumed = prepare(out, study, force=args.force)
-    record_session(out, resumed)
-    print(f"{'resuming' if resumed else 'writing'} {out}: study {study.name!r}", file=sys.stderr)
-    walls = {}
+    state = prepare(out, study, force=args.force)
+    record_session(out, state != "new")
+    doing = {"new": "writing", "resume": "resuming", "extend": "extending"}[state]
+    print(f"{doing} {out}: study {study.name!r}", file=sys.stderr)
+    walls = WallTimes(out, workers=args.workers, scheduler=args.scheduler)
     b = study.budget
     has_final = study.final_evaluations > b.evaluations
     # until the final stage's variants are chosen, its size is an estimate: no shared runs
     final_steps = (1 + study.closest) * len(b.jobs()) * (study.final_evaluations - b.evaluations)
     progress = Progress(desc="study")
     try:
-        walls["stage 1"] = run_stage(
+        run_stage(
             study, out, list(study.variants), workers=args.workers, scheduler=args.scheduler,
-            progress=progress, pending=final_steps * b.steps if has_final else 0,
-            desc="stage 1",
+            progress=progress, walls=walls, pending=final_steps * b.steps if has_final else 0,
         )  # fmt: skip
         print("writing the variants' reports ...", file=sys.stderr)
         results = sweep_report.analyse_stage(out, list(study.variants))
         chosen = sweep_report.closest(results, study.closest)
         (out / "closest.txt").write_text("\n".join(chosen) + "\n")
-        final_variants = []
         if has_final:
             final = study.at(study.final_evaluations)
-            final_variants = [final.variant(n) for n in (BASELINE, *chosen)]
-            walls["final stage"] = run_stage(
-                final, out / FINAL, final_variants, workers=args.workers,
-                scheduler=args.scheduler, progress=progress, earlier=out,
+            names = (BASELINE, *chosen)
+            for stale in sorted((out / FINAL).glob("*/config.toml")):
+                if stale.parent.name not in names:  # chosen at a smaller budget, not now
+                    shutil.rmtree(stale.parent)
+            run_stage(
+                final, out / FINAL, [final.variant(n) for n in names], workers=args.workers,
+                scheduler=args.scheduler, progress=progress, walls=walls, earlier=out,
                 offset=b.evaluations, desc="final stage",
             )  # fmt: skip
     except BaseException:
@@ -248,12 +346,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     finally:
         progress.close()
-    (out / "wall_time.txt").write_text(
-        "".join(f"{k}: {v:.1f} s\n" for k, v in walls.items())
-        + f"in this session, with {args.workers} local worker process(es)"
-        + (f" on the Dask cluster at {args.scheduler}" if args.scheduler else "")
-        + "\n"
-    )
+    (out / "wall_time.txt").write_text(walls.summary())
     write_reports(out, study, results, chosen)
     print(f"done: {out}/report/index.md", file=sys.stderr)
     return 0

@@ -241,6 +241,7 @@ def write(
         f"- command: `{meta.get('command', '?')}`",
         f"- commit: `{meta.get('git_commit', '?')}`, started {meta.get('created', '?')} on "
         f"{meta.get('host', platform.node())} ({os.cpu_count()} cores)",
+        *(f"- {change}" for change in meta.get("history", [])),
         f"- wall time: {wall.replace(chr(10), '; ')}",
         "- the study file: [study.toml](../study.toml); every variant's resolved config is "
         "its `config.toml`",
@@ -345,7 +346,8 @@ def publish(out: Path, dest: Path) -> None:
             (dest / "index.md").write_text(f.read_text().replace("](../", "]("))
         elif f.is_file():
             shutil.copy2(f, dest / f.name)
-    for name in ("study.toml", "sweep.toml", "wall_time.txt", "closest.txt", "sessions.csv"):
+    for name in ("study.toml", "sweep.toml", "wall_time.txt", "wall_times.csv", "closest.txt",
+                 "sessions.csv"):  # fmt: skip
         if (out / name).exists():
             shutil.copy2(out / name, dest / name)
     variants = [p for p in sorted(out.iterdir()) if (p / "config.toml").exists()]

@@ -5,10 +5,15 @@ from __future__ import annotations
 import csv
 import datetime as dt
 import platform
+import shutil
 import subprocess
 import sys
+import tomllib
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
+
+from swarm_protocol.errors import ConfigError
 
 # every package whose version can change a result (numba and llvmlite compile the per-tick
 # loops), or the files that hold it
@@ -71,6 +76,55 @@ def meta_table(seed: int, runs: int) -> dict:
         "seed_rule": "run k of every (arena, fitness) uses "
         "numpy.random.SeedSequence(entropy=seed, spawn_key=(k,))",
     }
+
+
+def check_directory(
+    out: Path,
+    saved: str,
+    new: dict,
+    *,
+    force: bool,
+    what: str,
+    grows: Callable[[dict, dict], bool] | None = None,
+) -> tuple[str, dict]:
+    """Compare the tables `out`/`saved` holds (its ``[meta]`` aside) with `new`, and create
+    `out` when there is nothing to compare. Returns the state and the saved ``[meta]``:
+
+    - ``"resume"``: the same tables, the same experiment;
+    - ``"extend"``: ``grows(old, new)`` says `new` is the same experiment at a larger budget,
+      whose runs continue from their checkpoints;
+    - ``"new"``: nothing there yet, or `force` removed what was.
+
+    Anything else is refused, naming the tables that differ."""
+    path = out / saved
+    if path.exists():
+        with open(path, "rb") as fh:
+            old = tomllib.load(fh)
+        meta = old.pop("meta", {})
+        if old == new:
+            return "resume", meta
+        if grows is not None and grows(old, new):
+            return "extend", meta
+        if not force:
+            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            raise ConfigError(
+                f"{out} holds a different {what} ({', '.join(diff)} differ); choose another "
+                f"--out, or --force to overwrite it"
+            )
+        shutil.rmtree(out)
+    elif out.exists() and any(out.iterdir()) and not force:
+        raise ConfigError(
+            f"{out} exists and is not a {what} directory; use --force or another --out"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    return "new", {}
+
+
+def extended_meta(meta: dict, change: str) -> dict:
+    """`meta` with a line of its ``history`` saying when and by which commit `change` was
+    made (a directory extended to a larger budget says so in its own config)."""
+    when = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    return {**meta, "history": [*meta.get("history", []), f"{when} ({git_commit()}): {change}"]}
 
 
 SESSION_FIELDS = ("started_utc", "git_commit", "host", "resumed")

@@ -19,7 +19,13 @@ import tomllib
 from pathlib import Path
 
 from experiments.config import ExperimentConfig, load_config, to_toml
-from experiments.provenance import meta_table, read_sessions, record_session
+from experiments.provenance import (
+    check_directory,
+    extended_meta,
+    meta_table,
+    read_sessions,
+    record_session,
+)
 from experiments.runner import Job
 from experiments.tasks import Task
 from experiments.tasks import execute as run_tasks
@@ -112,29 +118,38 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
     return cfg, {"arenas": arenas, "fitnesses": fitnesses, "runs": runs}
 
 
-def prepare_directory(out: Path, cfg: ExperimentConfig, experiment: dict, *, force: bool) -> bool:
-    """Create or check `out`; returns True when resuming an existing experiment."""
-    config_path = out / "config.toml"
-    if config_path.exists():
-        with open(config_path, "rb") as fh:
-            old = tomllib.load(fh)
-        old.pop("meta", None)
-        new = tomllib.loads(to_toml(cfg, experiment=experiment))
-        if old == new:
-            return True
-        if not force:
-            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-            raise ConfigError(
-                f"{out} holds a different experiment (tables {diff} differ); "
-                f"choose another --out, or --force to overwrite it"
-            )
-        shutil.rmtree(out)
-    elif out.exists() and any(out.iterdir()) and not force:
-        raise ConfigError(f"{out} exists and is not a run directory; use --force or another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    meta = meta_table(cfg.run.seed, experiment["runs"])
-    config_path.write_text(to_toml(cfg, experiment=experiment, meta=meta))
-    return False
+def prepare_directory(out: Path, cfg: ExperimentConfig, experiment: dict, *, force: bool) -> str:
+    """Create or check `out`: ``"new"``, ``"resume"`` (the same experiment), or ``"extend"``:
+    the same experiment with more evaluations a run, whose runs then continue from their last
+    checkpoints (with the same results as runs started at the larger budget). The results of
+    the smaller budget (summary.csv, per_run.csv, report/) are removed, and config.toml's
+    ``[meta] history`` records the change."""
+    new = tomllib.loads(to_toml(cfg, experiment=experiment))
+    state, meta = check_directory(
+        out, "config.toml", new, force=force, what="experiment", grows=more_evaluations
+    )
+    if state == "resume":
+        return state
+    if state == "extend":
+        before = tomllib.loads((out / "config.toml").read_text())["run"]["evaluations"]
+        meta = extended_meta(meta, f"extended from {before} to {cfg.run.evaluations} evaluations")
+        for stale in ("summary.csv", "per_run.csv"):
+            (out / stale).unlink(missing_ok=True)
+        shutil.rmtree(out / "report", ignore_errors=True)
+    else:
+        meta = meta_table(cfg.run.seed, experiment["runs"])
+    (out / "config.toml").write_text(to_toml(cfg, experiment=experiment, meta=meta))
+    return state
+
+
+def more_evaluations(old: dict, new: dict) -> bool:
+    """Whether `new` is `old` with more evaluations a run (and nothing else changed)."""
+    before, after = old.get("run", {}).get("evaluations"), new["run"]["evaluations"]
+    return (
+        isinstance(before, int)
+        and before < after
+        and {**old, "run": {**old["run"], "evaluations": after}} == new
+    )
 
 
 def partition(jobs: list[Job], workers: int, *, shared: bool = False) -> list[list[Job]]:
@@ -153,16 +168,18 @@ def partition(jobs: list[Job], workers: int, *, shared: bool = False) -> list[li
 def run(args: argparse.Namespace) -> int:
     cfg, experiment = resolve(args)
     out = args.out or Path("runs") / time.strftime("replicate-%Y%m%d-%H%M%S")
-    resumed = prepare_directory(out, cfg, experiment, force=args.force)
+    state = prepare_directory(out, cfg, experiment, force=args.force)
+    resumed = state != "new"
     jobs = [
         Job(a, f, k)
         for a in experiment["arenas"]
         for f in experiment["fitnesses"]
         for k in range(experiment["runs"])
     ]
+    doing = {"new": "writing", "resume": "resuming", "extend": "extending"}[state]
     print(
-        f"{'resuming' if resumed else 'writing'} {out} ({len(jobs)} runs, "
-        f"{cfg.run.evaluations} evaluations x {cfg.run.steps} steps)",
+        f"{doing} {out} ({len(jobs)} runs, {cfg.run.evaluations} evaluations x {cfg.run.steps} "
+        f"steps{'; every run continues from its last checkpoint' if state == 'extend' else ''})",
         file=sys.stderr,
     )
     record_session(out, resumed)

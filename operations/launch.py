@@ -17,7 +17,6 @@ import json
 import math
 import os
 import queue
-import shutil
 import signal
 import subprocess
 import sys
@@ -28,7 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from experiments.config import ExperimentConfig, load_config, to_toml
-from experiments.provenance import meta_table
+from experiments.provenance import check_directory, meta_table
 from operations.processes import Child, free_port, stop_all, tend_agents, wait_ready
 from operations.secure import GRANTS_FILE, check_secret_modes
 from operations.viewer import start_viewer
@@ -239,15 +238,10 @@ def prepare(out: Path, cfg: ExperimentConfig, swarm: dict, force: bool) -> bool:
             "of one run directory per robot, <arena>/<fitness>/run-<NN>); it cannot be "
             "resumed by this version: choose another --out"
         )
-    if path.exists():
-        old = tomllib.loads(path.read_text())
-        old.pop("meta", None)
-        if old == tomllib.loads(to_toml(cfg, swarm=swarm)):
-            return True
-        if not force:
-            raise ConfigError(f"{out} holds a different run; choose another --out or --force")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    new = tomllib.loads(to_toml(cfg, swarm=swarm))
+    state, _ = check_directory(out, "config.toml", new, force=force, what="run")
+    if state == "resume":
+        return True
     n = swarm["agents"] * swarm["robots_per_agent"]
     path.write_text(to_toml(cfg, swarm=swarm, meta=meta_table(cfg.run.seed, n)))
     return False

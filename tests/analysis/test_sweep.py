@@ -136,6 +136,40 @@ def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(swept, tmp_path):
             assert got == (swept / "baseline" / rel / name).read_bytes(), (rel, name)
     sessions = (out / "sessions.csv").read_text().splitlines()
     assert len(sessions) == 3  # header, the stopped session, the resumed one
+    with open(out / "wall_times.csv") as fh:  # the stopped stage's time counts too
+        walls = [(r["stage"], r["ended"]) for r in csv.DictReader(fh)]
+    assert walls == [("stage 1", "interrupted"), ("stage 1", "complete")]
+    assert "over 2 session(s)" in (out / "wall_time.txt").read_text()
+
+
+def test_a_pilot_extended_to_the_study_budget_equals_the_study_run_at_it(
+    study_file, swept, tmp_path
+):
+    out = tmp_path / "pilot"
+    sweep(study_file, out, "--evaluations", 2, "--final-evaluations", 3)
+    proc = sweep(study_file, out)  # the file's budget: 4 evaluations, the final stage at 5
+    assert "extending" in proc.stderr
+    for name in VARIANTS:
+        assert _summary(out / name) == _summary(swept / name), name
+    assert (out / "closest.txt").read_text() == (swept / "closest.txt").read_text()
+    finals = sorted(p.name for p in (out / "final").iterdir())
+    assert finals == sorted(p.name for p in (swept / "final").iterdir())
+    for name in finals:
+        assert _summary(out / "final" / name) == _summary(swept / "final" / name), name
+    rel = "medium/discovery/run-01/evaluations.csv"
+    assert (out / "final/baseline" / rel).read_bytes() == (
+        swept / "final/baseline" / rel
+    ).read_bytes()
+    sweep_toml = (out / "sweep.toml").read_text()
+    assert "extended from 2 to 4 evaluations a run, final stage 3 to 5" in sweep_toml
+    assert "extended from 2 to 4 evaluations" in (out / "baseline/config.toml").read_text()
+    assert "extended from 2 to 4 evaluations" in (out / "report/index.md").read_text()
+    with open(out / "wall_times.csv") as fh:
+        walls = [(r["stage"], r["evaluations"]) for r in csv.DictReader(fh)]
+    assert walls == [("stage 1", "2"), ("final stage", "3"), ("stage 1", "4"), ("final stage", "5")]
+    # fewer evaluations than it holds: refused
+    proc = sweep(study_file, out, "--evaluations", 3, check=False)
+    assert proc.returncode == 2 and "holds a different study (budget differ)" in proc.stderr
 
 
 def _group(pgid):

@@ -76,6 +76,27 @@ def test_a_different_experiment_in_the_same_directory_is_refused(small_run):
     assert "holds a different experiment" in proc.stderr and "--force" in proc.stderr
 
 
+def test_a_run_extended_to_more_evaluations_equals_one_run_at_them(small_run, tmp_path):
+    out = tmp_path / "extended"
+    subset = ("--arenas", "hard", "--fitnesses", "curiosity,novelty")
+    replicate(out, *subset, "--evaluations", "8")
+    assert "evaluations = 8" in (out / "config.toml").read_text()
+    proc = replicate(out, *subset)  # SMALL's 20 evaluations
+    assert "extending" in proc.stderr and "continues from its last checkpoint" in proc.stderr
+    for rel in ("hard/curiosity/run-00", "hard/novelty/run-01"):
+        for name in ("evaluations.csv", "visits.bin", "visits.steps"):
+            got = (out / rel / name).read_bytes()
+            assert got == (small_run / rel / name).read_bytes(), (rel, name)
+    text = (out / "config.toml").read_text()
+    assert "evaluations = 20" in text and "extended from 8 to 20 evaluations" in text
+    with open(out / "summary.csv") as fh:  # made again, at the new budget
+        assert len(list(csv.DictReader(fh))) == 2 * 2 * 1 * 3 * 3
+    # a run cannot be cut back to fewer evaluations, nor changed otherwise, without --force
+    for other in (("--evaluations", "10"), ("--steps", "200")):
+        proc = replicate(out, *subset, *other, check=False)
+        assert proc.returncode == 2 and "holds a different experiment (run differ)" in proc.stderr
+
+
 def test_killed_and_rerun_gives_the_uninterrupted_result(small_run, tmp_path):
     out = tmp_path / "killed"
     cmd = [

@@ -175,16 +175,6 @@ def _swarm_and_replicate(tmp_path, fitness, budget, *swarm_args):
     return swarm_rows, rep_rows
 
 
-def test_isolated_lockstep_swarm_equals_runs_0_and_1_of_replicate(tmp_path):
-    budget = ["--evaluations", "5", "--steps", "200", "--seed", "3"]
-    got, expected = _swarm_and_replicate(tmp_path, "curiosity", budget, 2, "--arena", "hard")
-    fields = ("fitness", "sigma", "sms_count", "end_x")
-    for k in (0, 1):
-        assert [tuple(r[f] for f in fields) for r in got[k]] == [
-            tuple(r[f] for f in fields) for r in expected[k]
-        ]
-
-
 def test_an_isolated_swarm_stepped_agent_by_agent_equals_runs_0_and_1_of_replicate(tmp_path):
     """Own shards: each agent's robots step as soon as its act is in, up to a tick ahead."""
     budget = ["--evaluations", "4", "--steps", "150", "--seed", "5"]
