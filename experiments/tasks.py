@@ -92,16 +92,29 @@ class Progress:
     """One bar over every task of a command, from the run directories' checkpoints: the
     robot-steps left to simulate and the time that leaves. A run counts from `offset`
     evaluations (a final stage's run starts from stage 1's); `pending` is an estimate of what
-    is still to be planned (a final stage before its variants are chosen)."""
+    is still to be planned (a final stage before its variants are chosen).
 
-    def __init__(self, *, desc: str = "robot-steps", pending: int = 0) -> None:
+    Without a terminal (a background job, a log file) there is no bar: every `log_every_s`
+    seconds a line says how far it is, the rate and the time left."""
+
+    def __init__(
+        self, *, desc: str = "robot-steps", pending: int = 0, log_every_s: float = 300.0
+    ) -> None:
         self.runs: list[tuple[Path, Job, int, int, int]] = []
         self.pending = pending
         self.done = 0
+        self.desc = desc
+        self.log_every_s = log_every_s
         self.bar = tqdm(
             total=pending, unit="step", unit_scale=True, desc=desc, dynamic_ncols=True,
             disable=not sys.stderr.isatty(), smoothing=0.05,
         )  # fmt: skip
+        self._started = self._logged = time.monotonic()
+        self._done_before = 0  # what earlier sessions did: not this one's rate
+
+    @property
+    def total(self) -> int:
+        return self.pending + sum((e - off) * steps for _, _, steps, e, off in self.runs)
 
     def add(self, tasks: Sequence[Task], *, offset: int = 0, pending: int = 0) -> None:
         """Count `tasks`' runs too (what they have already done counts as done, without
@@ -111,16 +124,14 @@ class Progress:
         self.pending = pending
         already = self._count() - self.done
         self.done += already
+        self._done_before += already
         if self.bar.disable:  # not a terminal: a disabled tqdm holds no counts
             return
-        self.bar.total = self._total()
+        self.bar.total = self.total
         self.bar.n += already  # no update(): a resumed stage's done work is not this rate
         self.bar.initial += already
         self.bar.last_print_n = self.bar.n
         self.bar.refresh()
-
-    def _total(self) -> int:
-        return self.pending + sum((e - off) * steps for _, _, steps, e, off in self.runs)
 
     def _count(self) -> int:
         return sum(
@@ -129,13 +140,37 @@ class Progress:
         )
 
     def update(self) -> None:
+        if self.bar.disable:
+            if time.monotonic() - self._logged >= self.log_every_s:
+                self.done = self._count()
+                self._log()
+            return
         done = self._count()
         if done > self.done:
             self.bar.update(done - self.done)
             self.done = done
 
+    def _log(self) -> None:
+        self._logged = now = time.monotonic()
+        total = max(self.total, 1)
+        rate = (self.done - self._done_before) / max(now - self._started, 1e-9)
+        left = (total - self.done) / rate if rate > 0 else float("inf")
+        when = "?" if left == float("inf") else f"{left / 3600:.1f} h" if left > 5400 else (
+            f"{left / 60:.0f} min")  # fmt: skip
+        print(
+            f"{self.desc}: {self.done / total:.0%} ({self.done:,} of {total:,} robot-steps), "
+            f"{rate:,.0f} robot-steps/s, about {when} left",
+            file=sys.stderr,
+            flush=True,
+        )
+
     def close(self) -> None:
-        self.update()
+        if self.bar.disable:
+            self.done = self._count()
+            if self.runs:
+                self._log()
+        else:
+            self.update()
         self.bar.close()
 
 

@@ -42,11 +42,24 @@ def test_the_bar_counts_checkpointed_robot_steps_and_what_is_still_to_come(tmp_p
     assert "study" in text and "step" in text
 
 
-def test_without_a_terminal_the_counts_still_add_up(tmp_path, monkeypatch):
-    monkeypatch.setattr("sys.stderr", io.StringIO())
-    task = _task(tmp_path, evaluations=3, runs=1)
-    Checkpoints(task.jobs[0].directory(tmp_path)).write(3, b"state")
-    bar = Progress()
+def test_without_a_terminal_a_line_says_how_far_it_is_every_few_minutes(tmp_path, monkeypatch):
+    log = io.StringIO()
+    monkeypatch.setattr("sys.stderr", log)
+    task = _task(tmp_path, evaluations=4, runs=1)
+    checkpoints = Checkpoints(task.jobs[0].directory(tmp_path))
+    checkpoints.write(1, b"state")
+    quiet = Progress(desc="study", log_every_s=3600)
+    quiet.add([task])
+    assert quiet.done == 100
+    checkpoints.write(2, b"state")
+    quiet.update()  # not due: the run directories are not read again
+    assert quiet.done == 100 and log.getvalue() == ""
+    bar = Progress(desc="study", log_every_s=0)
     bar.add([task])
-    assert bar.done == 300
+    checkpoints.write(3, b"state")
+    bar.update()
+    line = log.getvalue().splitlines()[-1]
+    assert line.startswith("study: 75% (300 of 400 robot-steps), ") and "left" in line
+    checkpoints.write(4, b"state")
     bar.close()
+    assert log.getvalue().splitlines()[-1].startswith("study: 100% (400 of 400 robot-steps)")
