@@ -142,24 +142,23 @@ def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(swept, tmp_path):
     assert "over 2 session(s)" in (out / "wall_time.txt").read_text()
 
 
-def test_a_pilot_extended_to_the_study_budget_equals_the_study_run_at_it(
-    study_file, swept, tmp_path
-):
+def test_a_pilot_extended_to_the_study_budget_equals_the_study_run_at_it(swept, tmp_path):
+    study = tmp_path / "light.toml"  # the reference's budget; its baseline's runs alone
+    study.write_text(variants_only("baseline", "visits-steps"))
     out = tmp_path / "pilot"
-    sweep(study_file, out, "--evaluations", 2, "--final-evaluations", 3)
-    proc = sweep(study_file, out)  # the file's budget: 4 evaluations, the final stage at 5
+    sweep(study, out, "--evaluations", 2, "--final-evaluations", 3)
+    stale = out / "final/curiosity-eps-0.3"  # as if the pilot had chosen another variant
+    stale.mkdir()
+    (stale / "config.toml").write_text("")
+    proc = sweep(study, out)  # the file's budget: 4 evaluations, the final stage at 5
     assert "extending" in proc.stderr
-    for name in VARIANTS:
+    for name in ("baseline", "visits-steps", "final/baseline", "final/visits-steps"):
         assert _summary(out / name) == _summary(swept / name), name
-    assert (out / "closest.txt").read_text() == (swept / "closest.txt").read_text()
-    finals = sorted(p.name for p in (out / "final").iterdir())
-    assert finals == sorted(p.name for p in (swept / "final").iterdir())
-    for name in finals:
-        assert _summary(out / "final" / name) == _summary(swept / "final" / name), name
-    rel = "medium/discovery/run-01/evaluations.csv"
-    assert (out / "final/baseline" / rel).read_bytes() == (
-        swept / "final/baseline" / rel
-    ).read_bytes()
+    assert sorted(p.name for p in (out / "final").iterdir()) == ["baseline", "visits-steps"]
+    for rel in ("medium/discovery/run-01", "medium/curiosity/run-00"):
+        for name in ("evaluations.csv", "visits.bin"):
+            got = (out / "final/baseline" / rel / name).read_bytes()
+            assert got == (swept / "final/baseline" / rel / name).read_bytes(), (rel, name)
     sweep_toml = (out / "sweep.toml").read_text()
     assert "extended from 2 to 4 evaluations a run, final stage 3 to 5" in sweep_toml
     assert "extended from 2 to 4 evaluations" in (out / "baseline/config.toml").read_text()
@@ -168,7 +167,7 @@ def test_a_pilot_extended_to_the_study_budget_equals_the_study_run_at_it(
         walls = [(r["stage"], r["evaluations"]) for r in csv.DictReader(fh)]
     assert walls == [("stage 1", "2"), ("final stage", "3"), ("stage 1", "4"), ("final stage", "5")]
     # fewer evaluations than it holds: refused
-    proc = sweep(study_file, out, "--evaluations", 3, check=False)
+    proc = sweep(study, out, "--evaluations", 3, check=False)
     assert proc.returncode == 2 and "holds a different study (budget differ)" in proc.stderr
 
 
