@@ -20,7 +20,12 @@ reads like any other. The runs are tasks (`experiments.tasks`): in local process
   ``[final] evaluations``, in ``DIR/final/<variant>/``: their runs continue from stage 1's
   checkpoints, which give the same bytes as runs started afresh.
 - A sweep resumes after a crash or Ctrl-C (rerun the same command); one progress bar covers
-  the whole study, with the time left. A different study in the same DIR is refused.
+  the whole study, with the time left (without a terminal, a line every 5 minutes). A
+  different study in the same DIR is refused.
+- A pilot (``--evaluations N``, ``--final-evaluations N``) extends: the same study on the same
+  DIR with a larger budget continues every run from its last checkpoint, with the same
+  results as a study run at that budget from the start; the closest variants are chosen
+  again, and ``sweep.toml`` records the change in its ``[meta] history``.
 - At the end ``DIR/report/`` is written (`analysis.sweep_report`), and each variant's own
   report in ``DIR/<variant>/report/``.
 """
