@@ -48,6 +48,7 @@ from analysis.study import BASELINE, Study, Variant, load_study
 from experiments.provenance import (
     check_directory,
     extended_meta,
+    grown,
     meta_table,
     read_sessions,
     record_session,
@@ -117,17 +118,16 @@ def prepare(out: Path, study: Study, *, force: bool) -> str:
     the change."""
     new = study_table(study)
     new["budget"] = {k: list(v) if isinstance(v, tuple) else v for k, v in new["budget"].items()}
-    state, meta = check_directory(
-        out, "sweep.toml", new, force=force, what="study", grows=_larger_budget
-    )
+    state, old = check_directory(
+        out, "sweep.toml", new, force=force, what="study",
+        grows=grown("budget", "evaluations", free=("final",)),
+    )  # fmt: skip
     if state == "resume":
         return state
     if state == "extend":
-        with open(out / "sweep.toml", "rb") as fh:
-            old = tomllib.load(fh)
         before, after = old["budget"]["evaluations"], study.budget.evaluations
         meta = extended_meta(
-            meta,
+            old.get("meta", {}),
             f"extended from {before} to {after} evaluations a run, final stage "
             f"{old['final']['evaluations']} to {study.final_evaluations}",
         )
@@ -140,18 +140,6 @@ def prepare(out: Path, study: Study, *, force: bool) -> str:
         meta = meta_table(study.budget.seed, study.budget.runs)
     (out / "sweep.toml").write_text(tomli_w.dumps({**new, "meta": meta}))
     return state
-
-
-def _larger_budget(old: dict, new: dict) -> bool:
-    """Whether `new` is the study `old` with more evaluations a run (or as many) and any
-    final stage."""
-    before = old.get("budget", {}).get("evaluations")
-    after = new["budget"]["evaluations"]
-    return (
-        isinstance(before, int)
-        and before <= after
-        and {**old, "budget": {**old["budget"], "evaluations": after}, "final": new["final"]} == new
-    )
 
 
 def _link(directory: Path, job: Job, owner: Path) -> None:
@@ -223,27 +211,10 @@ class WallTimes:
 
     def __init__(self, out: Path, *, workers: int, scheduler: str | None) -> None:
         self.path = out / "wall_times.csv"
-        self.out = out
         self.session = read_sessions(out)[-1]["started_utc"]
         self.workers, self.scheduler = workers, scheduler or ""
         if not self.path.exists():
-            self._write_rows(self._older_layout())
-
-    def _older_layout(self) -> list[dict]:
-        """A sweep directory of an older version kept only wall_time.txt ("stage 1: 3944.6 s"
-        lines, its one session's): its figures, as that session's rows."""
-        old = self.out / "wall_time.txt"
-        sessions = read_sessions(self.out)
-        if not old.exists() or len(sessions) < 2:
-            return []
-        rows = []
-        for line in old.read_text().splitlines():
-            stage, _, rest = line.partition(": ")
-            if stage in ("stage 1", "final stage") and rest.endswith(" s"):
-                rows.append({"session_started_utc": sessions[-2]["started_utc"], "stage": stage,
-                             "evaluations": "", "seconds": rest[:-2], "ended": "complete",
-                             "workers": "", "scheduler": ""})  # fmt: skip
-        return rows
+            self._write_rows([])  # the header
 
     def _write_rows(self, rows: list[dict]) -> None:
         new = not self.path.exists()

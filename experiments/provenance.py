@@ -88,23 +88,24 @@ def check_directory(
     grows: Callable[[dict, dict], bool] | None = None,
 ) -> tuple[str, dict]:
     """Compare the tables `out`/`saved` holds (its ``[meta]`` aside) with `new`, and create
-    `out` when there is nothing to compare. Returns the state and the saved ``[meta]``:
+    `out` when there is nothing to compare. Returns the state and the saved tables (with their
+    ``[meta]``; empty when there were none):
 
     - ``"resume"``: the same tables, the same experiment;
     - ``"extend"``: ``grows(old, new)`` says `new` is the same experiment at a larger budget,
-      whose runs continue from their checkpoints;
+      whose runs continue from their checkpoints (see `grown`);
     - ``"new"``: nothing there yet, or `force` removed what was.
 
     Anything else is refused, naming the tables that differ."""
     path = out / saved
     if path.exists():
         with open(path, "rb") as fh:
-            old = tomllib.load(fh)
-        meta = old.pop("meta", {})
+            saved_tables = tomllib.load(fh)
+        old = {k: v for k, v in saved_tables.items() if k != "meta"}
         if old == new:
-            return "resume", meta
+            return "resume", saved_tables
         if grows is not None and grows(old, new):
-            return "extend", meta
+            return "extend", saved_tables
         if not force:
             diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
             raise ConfigError(
@@ -118,6 +119,18 @@ def check_directory(
         )
     out.mkdir(parents=True, exist_ok=True)
     return "new", {}
+
+
+def grown(table: str, key: str, *, free: tuple[str, ...] = ()) -> Callable[[dict, dict], bool]:
+    """`check_directory`'s test of a larger budget: `new` is `old` with ``table.key`` as large
+    or larger, and nothing else changed but the `free` tables."""
+
+    def grows(old: dict, new: dict) -> bool:
+        before, after = old.get(table, {}).get(key), new[table][key]
+        widened = {**old, table: {**old[table], key: after}, **{t: new[t] for t in free}}
+        return isinstance(before, int) and before <= after and widened == new
+
+    return grows
 
 
 def extended_meta(meta: dict, change: str) -> dict:

@@ -22,6 +22,7 @@ from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import (
     check_directory,
     extended_meta,
+    grown,
     meta_table,
     read_sessions,
     record_session,
@@ -125,14 +126,16 @@ def prepare_directory(out: Path, cfg: ExperimentConfig, experiment: dict, *, for
     the smaller budget (summary.csv, per_run.csv, report/) are removed, and config.toml's
     ``[meta] history`` records the change."""
     new = tomllib.loads(to_toml(cfg, experiment=experiment))
-    state, meta = check_directory(
-        out, "config.toml", new, force=force, what="experiment", grows=more_evaluations
+    state, saved = check_directory(
+        out, "config.toml", new, force=force, what="experiment", grows=grown("run", "evaluations")
     )
     if state == "resume":
         return state
     if state == "extend":
-        before = tomllib.loads((out / "config.toml").read_text())["run"]["evaluations"]
-        meta = extended_meta(meta, f"extended from {before} to {cfg.run.evaluations} evaluations")
+        before = saved["run"]["evaluations"]
+        meta = extended_meta(
+            saved.get("meta", {}), f"extended from {before} to {cfg.run.evaluations} evaluations"
+        )
         for stale in ("summary.csv", "per_run.csv"):
             (out / stale).unlink(missing_ok=True)
         shutil.rmtree(out / "report", ignore_errors=True)
@@ -140,16 +143,6 @@ def prepare_directory(out: Path, cfg: ExperimentConfig, experiment: dict, *, for
         meta = meta_table(cfg.run.seed, experiment["runs"])
     (out / "config.toml").write_text(to_toml(cfg, experiment=experiment, meta=meta))
     return state
-
-
-def more_evaluations(old: dict, new: dict) -> bool:
-    """Whether `new` is `old` with more evaluations a run (and nothing else changed)."""
-    before, after = old.get("run", {}).get("evaluations"), new["run"]["evaluations"]
-    return (
-        isinstance(before, int)
-        and before < after
-        and {**old, "run": {**old["run"], "evaluations": after}} == new
-    )
 
 
 def partition(jobs: list[Job], workers: int, *, shared: bool = False) -> list[list[Job]]:
