@@ -4,17 +4,28 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 from PIL import Image
 
 from world_server.arena import Arena, CellGrid
 
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
+
 PALETTE = 128  # colours of a saved figure: line art needs few, and the file is 2-3x smaller
+
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend, imported on the first figure: it takes ~1 s to
+    import, and every `python -m experiments` command (the launcher's too) imports this module."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
 
 
 def save(fig: plt.Figure, path: Path, *, dpi: int) -> None:
@@ -22,7 +33,7 @@ def save(fig: plt.Figure, path: Path, *, dpi: int) -> None:
     docs/results holds dozens of them), and close it."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
+    _pyplot().close(fig)
     quantize(Image.open(buf)).save(path, format="PNG", optimize=True)
 
 
@@ -52,7 +63,9 @@ def visit_maps(
 ) -> None:
     """The paper's Fig. 3 layout: one column per fitness, best-100 (top) and all (bottom);
     a cell is drawn when the pooled visit count over the runs is at least `level`."""
-    fig, axes = plt.subplots(2, len(fitnesses), figsize=(3.1 * len(fitnesses), 6.6), squeeze=False)
+    fig, axes = _pyplot().subplots(
+        2, len(fitnesses), figsize=(3.1 * len(fitnesses), 6.6), squeeze=False
+    )
     extent = (
         grid.origin[0],
         grid.origin[0] + grid.cols * grid.side_units,
@@ -90,7 +103,7 @@ def visit_maps(
 def fitness_curves(path: Path, arena_name: str, curves: dict[str, np.ndarray]) -> None:
     """Median and quartiles over runs of the fitness of each evaluation (rolling mean of 20)."""
     fits = list(curves)
-    fig, axes = plt.subplots(1, len(fits), figsize=(3.4 * len(fits), 3.0), squeeze=False)
+    fig, axes = _pyplot().subplots(1, len(fits), figsize=(3.4 * len(fits), 3.0), squeeze=False)
     for ax, fit in zip(axes[0], fits, strict=True):
         values = curves[fit]  # (runs, evaluations)
         window = max(1, min(20, values.shape[1] // 10))
@@ -120,7 +133,7 @@ def by_variant(
     names = list(values)
     cols = len(fitnesses) if len(names) <= 6 else min(2, len(fitnesses))  # many: 2 x 2 panels
     rows = -(-len(fitnesses) // cols)
-    fig, axes = plt.subplots(
+    fig, axes = _pyplot().subplots(
         rows, cols, figsize=(cols * (0.38 * len(names) + 0.9) + 0.6, 3.4 * rows + 0.3),
         squeeze=False, sharey=True,
     )  # fmt: skip

@@ -19,7 +19,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.stats import mannwhitneyu
 
 ALPHA = 0.05
 NOT_WORSE_A12 = 0.44  # a "not worse" claim tolerates at most a small effect the wrong way
@@ -32,6 +31,9 @@ def mann_whitney(a: Sequence[float], b: Sequence[float]) -> float:
         return math.nan
     if np.ptp(np.concatenate([np.asarray(a, float), np.asarray(b, float)])) == 0:
         return 1.0
+    from scipy.stats import mannwhitneyu  # here: scipy.stats takes ~1.5 s to import, and every
+    # `python -m experiments` command (the launcher's too) imports this module
+
     return float(mannwhitneyu(a, b, alternative="two-sided").pvalue)
 
 

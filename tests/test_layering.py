@@ -111,3 +111,16 @@ def test_every_core_module_imports_without_zenoh():
             [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
         )
         assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+@pytest.mark.processes
+def test_the_command_line_starts_without_scipy_or_matplotlib():
+    """Every `python -m experiments` command (the launcher of every swarm among them) imports
+    the report's modules; scipy.stats and matplotlib are imported where a report needs them,
+    not at start (they cost ~3 s of a launch)."""
+    code = BLOCKER + "sys.meta_path.insert(0, Block(['scipy', 'matplotlib']))\n"
+    code += "import experiments.__main__ as cli\ncli.main(['swarm', '--help'])\n"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert "usage: python -m experiments swarm" in proc.stdout, proc.stderr[-2000:]
