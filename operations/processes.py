@@ -75,11 +75,15 @@ def wait_ready(child: Child, word: str, timeout_s: float) -> None:
 
 
 def stop_all(children: list[Child], grace_s: float = 10.0) -> None:
-    """SIGINT, then SIGKILL after `grace_s`, to the children this launcher started."""
+    """SIGINT, then SIGKILL after `grace_s`, to the children this launcher started. A child
+    stopped by SIGSTOP (a debugger, ^Z, a test freezing it) is continued after its SIGINT, as a
+    shell's kill does, so that it ends as cleanly as the others instead of waiting for the
+    SIGKILL."""
     running = [c for c in children if c.alive]
     for c in running:
         with contextlib.suppress(ProcessLookupError):
             os.kill(c.proc.pid, signal.SIGINT)
+            os.kill(c.proc.pid, signal.SIGCONT)  # the pending SIGINT is delivered on waking
     deadline = time.monotonic() + grace_s
     for c in running:
         try:
