@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import functools
 import platform
 import shutil
 import subprocess
@@ -41,8 +42,11 @@ def versions() -> dict[str, str]:
     return out
 
 
+@functools.cache
 def git_commit() -> str:
-    """The commit of the source tree (with ``-dirty`` if it has changes), or ``unknown``."""
+    """The commit of the source tree (with ``-dirty`` if it has changes), or ``unknown``: the
+    one this process first saw, so that a study running for hours reports the code it started
+    with, not a commit made beside it meanwhile."""
     root = Path(__file__).resolve().parents[1]
     try:
         head = subprocess.run(
@@ -65,9 +69,14 @@ def git_commit() -> str:
         return "unknown"
 
 
+def invocation() -> str:
+    """This process's command line, as a user would type it."""
+    return " ".join([Path(sys.executable).name, "-m", "experiments", *sys.argv[1:]])
+
+
 def meta_table(seed: int, runs: int) -> dict:
     return {
-        "command": " ".join([Path(sys.executable).name, "-m", "experiments", *sys.argv[1:]]),
+        "command": invocation(),
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(),
         "host": platform.node(),
@@ -134,10 +143,12 @@ def grown(table: str, key: str, *, free: tuple[str, ...] = ()) -> Callable[[dict
 
 
 def extended_meta(meta: dict, change: str) -> dict:
-    """`meta` with a line of its ``history`` saying when and by which commit `change` was
-    made (a directory extended to a larger budget says so in its own config)."""
+    """`meta` with a line of its ``history`` saying when, by which commit and by which command
+    `change` was made (a directory extended to a larger budget says so in its own config;
+    ``command`` stays the one that created it)."""
     when = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-    return {**meta, "history": [*meta.get("history", []), f"{when} ({git_commit()}): {change}"]}
+    line = f"{when} ({git_commit()}): {change}, by `{invocation()}`"
+    return {**meta, "history": [*meta.get("history", []), line]}
 
 
 SESSION_FIELDS = ("started_utc", "git_commit", "host", "resumed")

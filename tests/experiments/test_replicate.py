@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +90,7 @@ def test_a_run_extended_to_more_evaluations_equals_one_run_at_them(small_run, tm
             assert got == (small_run / rel / name).read_bytes(), (rel, name)
     text = (out / "config.toml").read_text()
     assert "evaluations = 20" in text and "extended from 8 to 20 evaluations" in text
+    assert "--evaluations 8" not in tomllib.loads(text)["meta"]["history"][-1]  # its own command
     with open(out / "summary.csv") as fh:  # made again, at the new budget
         assert len(list(csv.DictReader(fh))) == 2 * 2 * 1 * 3 * 3
     # a run cannot be cut back to fewer evaluations, nor changed otherwise, without --force
