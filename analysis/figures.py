@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import io
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,6 +18,7 @@ if TYPE_CHECKING:
 PALETTE = 128  # colours of a saved figure: line art needs few, and the file is 2-3x smaller
 
 
+@functools.cache
 def _pyplot():
     """matplotlib's pyplot on the Agg backend, imported on the first figure: it takes ~1 s to
     import, and every `python -m experiments` command (the launcher's too) imports this module."""

@@ -31,7 +31,7 @@ def mann_whitney(a: Sequence[float], b: Sequence[float]) -> float:
         return math.nan
     if np.ptp(np.concatenate([np.asarray(a, float), np.asarray(b, float)])) == 0:
         return 1.0
-    from scipy.stats import mannwhitneyu  # here: scipy.stats takes ~1.5 s to import, and every
+    from scipy.stats import mannwhitneyu  # here: scipy.stats takes ~2 s to import, and every
     # `python -m experiments` command (the launcher's too) imports this module
 
     return float(mannwhitneyu(a, b, alternative="two-sided").pvalue)

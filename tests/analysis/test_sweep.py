@@ -5,6 +5,7 @@ import csv
 import os
 import signal
 import subprocess
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -164,8 +165,9 @@ def test_a_pilot_extended_to_the_study_budget_equals_the_study_run_at_it(swept, 
     assert "extended from 2 to 4 evaluations a run, final stage 3 to 5" in sweep_toml
     meta = tomllib.loads(sweep_toml)["meta"]  # the command that made it, and each extension's
     assert "--evaluations 2 --final-evaluations 3" in meta["command"]
-    assert meta["history"][-1].endswith(f"by `python -m experiments sweep {study} --out {out} "
-                                        "--workers 2`")  # fmt: skip
+    extension = command("sweep", study, "--out", out, "--workers", 2)  # what extended it
+    extension = " ".join([Path(sys.executable).name, *extension[1:]])
+    assert meta["history"][-1].endswith(f", by `{extension}`")
     assert "extended from 2 to 4 evaluations" in (out / "baseline/config.toml").read_text()
     assert "extended from 2 to 4 evaluations" in (out / "report/index.md").read_text()
     with open(out / "wall_times.csv") as fh:

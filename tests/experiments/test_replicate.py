@@ -90,7 +90,11 @@ def test_a_run_extended_to_more_evaluations_equals_one_run_at_them(small_run, tm
             assert got == (small_run / rel / name).read_bytes(), (rel, name)
     text = (out / "config.toml").read_text()
     assert "evaluations = 20" in text and "extended from 8 to 20 evaluations" in text
-    assert "--evaluations 8" not in tomllib.loads(text)["meta"]["history"][-1]  # its own command
+    extension = " ".join(  # the history names the command that extended it
+        [Path(sys.executable).name, "-m", "experiments", "replicate", "--out", str(out), *SMALL,
+         *subset]
+    )  # fmt: skip
+    assert tomllib.loads(text)["meta"]["history"][-1].endswith(f", by `{extension}`")
     with open(out / "summary.csv") as fh:  # made again, at the new budget
         assert len(list(csv.DictReader(fh))) == 2 * 2 * 1 * 3 * 3
     # a run cannot be cut back to fewer evaluations, nor changed otherwise, without --force
