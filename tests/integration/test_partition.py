@@ -51,7 +51,7 @@ def test_agents_rejoin_after_a_five_second_partition_without_restarting(tmp_path
     endpoint = f"tcp/{two_hosts['world_ip']}:7447"
     config = out / "config.toml"
     config.write_text(
-        '[run]\nevaluations = 6\nsteps = 500\nprotocol = "embodied"\n[world]\nmode = "shared"\n'
+        '[run]\nevaluations = 6\nsteps = 1000\nprotocol = "embodied"\n[world]\nmode = "shared"\n'
     )
     py = sys.executable
     common = ["--run-id", "part", "--config", str(config)]
@@ -63,7 +63,9 @@ def test_agents_rejoin_after_a_five_second_partition_without_restarting(tmp_path
         procs[name] = child
 
     try:
-        spawn("world", two_hosts["a"], ["-m", "world_server", *common, "--listen", endpoint])
+        # both robots from the first tick: an agent that ran alone could finish before the cut
+        spawn("world", two_hosts["a"], ["-m", "world_server", *common, "--listen", endpoint,
+              "--start-robots", "2"])  # fmt: skip
         wait_for(lambda: b"READY" in (out / "world.log").read_bytes(), 60, "the world")
         spawn("observer", two_hosts["a"], ["-m", "observer", *common, "--out", str(out),
               "--robots", "2", "--fitness", "curiosity", "--connect", endpoint])  # fmt: skip
