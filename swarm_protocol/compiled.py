@@ -10,6 +10,15 @@ imported only then: a process that never steps a robot (the observer, the report
 pay for it. Where no cache directory is writable (a read-only install, no home) the kernel
 is compiled without a cache, every process anew, instead of failing.
 
+Memory: numba probes for scipy twice, at its import and (for BLAS, `numpy.dot`) when its
+target is set up, and the probe imports scipy.linalg: 0.5 s and 8.5 MB of private memory in
+every process that steps robots, 1 GB in a swarm of 128 one-robot agents (measured from
+/proc/PID/smaps_rollup, Pss_Anon, after the first kernel loaded: 64.1 MB with the probe, 55.6
+without). The first kernel of a process therefore loads with scipy hidden from numba
+(`_scipy_hidden`), so numba finds no BLAS. The kernels need none: BLAS sums in whatever order
+its SIMD code likes, which the numerics below rule out. The process can import scipy itself
+afterwards, as the report does.
+
 Numerics: numba's default (no ``fastmath``) lets LLVM neither reorder floating-point sums nor
 fuse a multiply and an add, so every loop sums in the order it is written, whatever the
 machine's SIMD width: an isolated robot's numbers do not depend on the batch, and the same
@@ -18,9 +27,12 @@ seed gives the same run on any machine. Kernels loop over robots one at a time (
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import importlib.abc
 import logging
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Iterator
 
 log = logging.getLogger(__name__)
 
@@ -38,17 +50,38 @@ def kernel(signature: str) -> Callable[[Callable], Callable[[], Callable]]:
     def wrap(fn: Callable) -> Callable[[], Callable]:
         @functools.cache
         def compiled() -> Callable:
-            import numba
+            with _scipy_hidden():
+                import numba
 
-            options = {"error_model": "numpy"}  # x / 0 is inf or NaN, as in numpy
-            try:
-                return numba.njit(signature, cache=True, **options)(fn)
-            except RuntimeError as err:  # numba: "cannot cache ...: no locator available"
-                log.warning("compiling %s without a disk cache: %s", fn.__qualname__, err)
-                return numba.njit(signature, **options)(fn)
+                options = {"error_model": "numpy"}  # x / 0 is inf or NaN, as in numpy
+                try:
+                    return numba.njit(signature, cache=True, **options)(fn)
+                except RuntimeError as err:  # numba: "cannot cache ...: no locator available"
+                    log.warning("compiling %s without a disk cache: %s", fn.__qualname__, err)
+                    return numba.njit(signature, **options)(fn)
 
         compiled.python = fn  # the plain function, for tests and for reading
         _REGISTERED.append(compiled)
         return compiled
 
     return wrap
+
+
+class _NoScipy(importlib.abc.MetaPathFinder):
+    """An import of scipy, or of a part of it not imported yet, fails as if it were absent."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "scipy" or name.startswith("scipy."):
+            raise ModuleNotFoundError(f"{name} is hidden while numba sets up", name=name)
+        return None
+
+
+@contextlib.contextmanager
+def _scipy_hidden() -> Iterator[None]:
+    """While numba is imported and its first kernel is loaded (module docstring: Memory)."""
+    finder = _NoScipy()
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        sys.meta_path.remove(finder)

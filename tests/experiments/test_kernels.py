@@ -67,3 +67,22 @@ def test_compiling_once_leaves_nothing_for_a_later_process_to_compile(tmp_path):
     done = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and f"{kernels} kernels ready" in done.stderr
     assert compiles() == [0, kernels]  # the cache filled: nothing left to compile
+
+
+HIDDEN = (
+    "import sys\n"
+    "from robot_agent.controller import _forward\n"
+    "_forward()\n"
+    "loaded = 'scipy' in sys.modules\n"
+    "import scipy.linalg\n"  # the process itself may still use scipy
+    "print(loaded, scipy.linalg.norm([3.0, 4.0]))\n"
+)
+
+
+@pytest.mark.processes
+def test_a_process_that_loads_kernels_does_not_load_scipy_until_it_asks_for_it():
+    out = subprocess.run(
+        [sys.executable, "-c", HIDDEN], cwd=ROOT, capture_output=True, text=True, timeout=600,
+        check=True,
+    )  # fmt: skip
+    assert out.stdout.split() == ["False", "5.0"]
