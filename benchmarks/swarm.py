@@ -224,6 +224,17 @@ def _memory(procs: list) -> dict:
     }
 
 
+def _not_up(procs: list[Child], status, agents: int) -> str:
+    """Why the soak's swarm did not come up: how many robots joined, and the end of the log of
+    every process that exited."""
+    lines = [f"the soak swarm did not come up: {len(status.robot_ids)} of {agents} robots joined"]
+    for p in procs:
+        if not p.alive:
+            tail = p.log.read_text(errors="replace").splitlines()[-5:]
+            lines.append(f"{p.name} exited ({p.proc.returncode}): " + " | ".join(tail))
+    return "\n".join(lines)
+
+
 def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
     """128 agent processes in lockstep for 10 minutes: ticks/s over time, memory of every
     process at start and end, dropped messages, tick latency p50/p99.
@@ -256,8 +267,8 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                         rss0 = [_rss_mb(p.proc.pid) for p in procs]
                         mem0 = _memory(procs)
                         tick0 = status.tick
-                    elif now > deadline:
-                        raise RuntimeError("the soak swarm did not come up")
+                    elif now > deadline or not all(p.alive for p in procs):
+                        raise RuntimeError(_not_up(procs, status, agents))
                     continue
                 samples.append((now - started, status))
                 if len(samples) % 10 == 0 or now - started >= minutes * 60:
