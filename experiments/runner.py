@@ -32,7 +32,7 @@ from robot_agent.agent import AgentBatch, robot_seed
 from swarm_protocol import codec
 from world_server.arena import load_arena
 from world_server.loop import WorldLoop
-from world_server.trace import FINE_CELL_UNITS, coarsen
+from world_server.trace import FINE_CELL_UNITS, coarsen, coarsen_all
 from world_server.world import World
 
 __all__ = ["Job", "Progress", "run_arena"]
@@ -97,7 +97,7 @@ def run_arena(
     for row, f in enumerate(files):
         done, state = f.resume()
         if recordings and done:
-            cells = [coarsen(c, fine, metric) for c in f.table.read_visits()[:done]]
+            cells = coarsen_all(f.table.read_visits()[:done], fine, metric)
             recordings[row].resume(f.table.read_table(), cells)
         if state is not None:
             saved = codec.unpackb(state)

@@ -34,7 +34,7 @@ from observer.metrics import (
 from observer.results import COLUMNS, RunTable, format_row
 from swarm_protocol.files import arena_label, run_directory
 from world_server.arena import Arena, load_arena
-from world_server.trace import FINE_CELL_UNITS, coarsen
+from world_server.trace import FINE_CELL_UNITS, coarsen_all
 
 SUMMARY_COLUMNS = ("selection", "fitness", "arena", "l", "cell", "mean", "std", "runs")
 PER_RUN_COLUMNS = ("selection", "fitness", "arena", "l", "cell", "run", "p")
@@ -92,7 +92,7 @@ def load_run(
 
 def coarse_cells(run: RunData, side: float) -> list[np.ndarray]:
     fine, coarse = run.arena.grid(FINE_CELL_UNITS), run.arena.grid(side)
-    return [coarsen(c, fine, coarse) for c in run.fine_cells]
+    return coarsen_all(run.fine_cells, fine, coarse)
 
 
 def run_counts(

@@ -124,3 +124,26 @@ def test_the_command_line_starts_without_scipy_or_matplotlib():
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
     )
     assert "usage: python -m experiments swarm" in proc.stdout, proc.stderr[-2000:]
+
+
+@pytest.mark.processes
+def test_the_observer_and_the_report_work_without_numba():
+    """They step no robot: the cells of an evaluation (`coarsen`, every evaluation end) are
+    numpy, so neither process loads numba (52 MB, and a stall at the first evaluation)."""
+    code = BLOCKER + "sys.meta_path.insert(0, Block(['numba', 'llvmlite']))\n"
+    code += (
+        "import numpy as np\n"
+        "import observer.node, observer.summary\n"
+        "from world_server.arena import load_arena\n"
+        "from world_server.trace import FINE_CELL_UNITS, coarsen\n"
+        "arena = load_arena('medium')\n"
+        "fine = arena.grid(FINE_CELL_UNITS)\n"
+        "cells = np.arange(0, fine.n_cells, 7, dtype=np.uint16)\n"
+        "print(*(len(coarsen(cells, fine, arena.grid(s))) for s in (8.0, 16.0, 20.0)))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    n8, n16, n20 = (int(x) for x in proc.stdout.split())
+    assert n8 > n16 > n20 > 0

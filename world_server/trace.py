@@ -144,33 +144,36 @@ def _record(xy, translation, geometry, steps, best_d2, path, paths, count):
 
 
 def coarsen(fine_cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:
-    """The coarse-grid cells (sorted, unique) containing the given fine-grid cells."""
+    """The coarse-grid cells (sorted, unique, int64) containing the given fine-grid cells.
+
+    numpy, not a kernel: it runs once an evaluation, and the observer and the report, which
+    call it, step no robot, so they need not load numba (52 MB of private memory, and a
+    second or two at the observer's first evaluation end).
+    """
+    marked = np.zeros(coarse.n_cells, dtype=bool)
+    marked[_coarse_of(np.asarray(fine_cells, dtype=np.int64), fine, coarse)] = True
+    return np.flatnonzero(marked)
+
+
+def coarsen_all(fine_cells: list[np.ndarray], fine: CellGrid, coarse: CellGrid) -> list[np.ndarray]:
+    """`coarsen` of each evaluation's cells, for a whole run at once (the report's loops:
+    one pass over a run's 2000 evaluations instead of 2000 calls)."""
+    if not fine_cells:
+        return []
+    counts = np.array([len(c) for c in fine_cells])
+    cells = np.concatenate(fine_cells).astype(np.int64)
+    marked = np.zeros((len(fine_cells), coarse.n_cells), dtype=bool)
+    marked[np.repeat(np.arange(len(fine_cells)), counts), _coarse_of(cells, fine, coarse)] = True
+    rows, cols = np.nonzero(marked)
+    return np.split(cols, np.cumsum(np.bincount(rows, minlength=len(fine_cells)))[:-1])
+
+
+def _coarse_of(cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:
+    """The coarse cell of each fine cell (int64 ids in, int64 ids out)."""
     ratio = coarse.side_units / fine.side_units
     if abs(ratio - round(ratio)) > 1e-9 or coarse.origin != fine.origin:
         raise ValueError(
             f"a grid of side {coarse.side_units} does not nest in side {fine.side_units}"
         )
-    cells = np.ascontiguousarray(fine_cells, dtype=np.uint16)
-    if not cells.flags.writeable:  # the kernel takes writable arrays (it only reads)
-        cells = cells.copy()
-    return _coarsen()(cells, fine.cols, round(ratio), coarse.cols, coarse.n_cells)
-
-
-@kernel("i8[::1](u2[::1], i8, i8, i8, i8)")
-def _coarsen(fine_cells, fine_cols, ratio, coarse_cols, coarse_cells):
-    """Mark each fine cell's coarse cell, then list the marked ones in order."""
-    marked = np.zeros(coarse_cells, dtype=np.bool_)
-    count = 0
-    for c in fine_cells:
-        row, col = c // fine_cols, c % fine_cols
-        k = (row // ratio) * coarse_cols + col // ratio
-        if not marked[k]:
-            marked[k] = True
-            count += 1
-    out = np.empty(count, dtype=np.int64)
-    j = 0
-    for k in range(coarse_cells):
-        if marked[k]:
-            out[j] = k
-            j += 1
-    return out
+    r = round(ratio)
+    return (cells // fine.cols // r) * coarse.cols + cells % fine.cols // r

@@ -12,8 +12,8 @@ from observer.metrics import (
     step_counts,
     visit_counts,
 )
-from world_server.arena import parse_arena
-from world_server.trace import VisitTracker, coarsen
+from world_server.arena import load_arena, parse_arena
+from world_server.trace import VisitTracker, coarsen, coarsen_all
 
 SQUARE = parse_arena(
     {
@@ -128,3 +128,29 @@ def test_mean_and_sample_std():
 def test_metrics_config_requires_sides_nesting_in_the_visit_grid():
     with pytest.raises(ValueError, match="multiples of 4"):
         MetricsConfig(cell_sides=(8.0, 10.0))
+
+
+@pytest.mark.parametrize("side", [8.0, 16.0, 20.0])
+def test_a_coarse_cell_is_the_one_holding_its_fine_cells_centres(side):
+    arena = load_arena("hard")
+    fine, coarse = arena.grid(4.0), arena.grid(side)
+    rng = np.random.default_rng(int(side))
+    cells = np.unique(rng.integers(0, fine.n_cells, 300)).astype(np.uint16)
+    rows, cols = cells // fine.cols, cells % fine.cols
+    x0, y0 = fine.origin
+    centres = np.stack([x0 + (cols + 0.5) * 4.0, y0 + (rows + 0.5) * 4.0], axis=1)
+    got = coarsen(cells, fine, coarse)
+    assert got.dtype == np.int64
+    assert got.tolist() == sorted(set(coarse.index(centres).tolist()))
+    assert coarsen(cells[:0], fine, coarse).tolist() == []
+
+
+def test_a_run_coarsened_at_once_equals_each_evaluation_coarsened():
+    arena = load_arena("medium")
+    fine, coarse = arena.grid(4.0), arena.grid(16.0)
+    rng = np.random.default_rng(3)
+    runs = [np.unique(rng.integers(0, fine.n_cells, n)).astype(np.uint16) for n in (5, 0, 90, 1)]
+    got = coarsen_all(runs, fine, coarse)
+    assert [g.tolist() for g in got] == [coarsen(c, fine, coarse).tolist() for c in runs]
+    assert [g.tolist() for g in got][1] == [] and coarsen_all([], fine, coarse) == []
+    assert coarsen_all([runs[1]], fine, coarse)[0].tolist() == []
