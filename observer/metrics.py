@@ -47,11 +47,15 @@ class MetricsConfig:
 
 
 def visit_counts(cells_per_individual: Sequence[np.ndarray], grid: CellGrid) -> np.ndarray:
-    """Per cell, how many individuals entered it: (rows * cols,) counts."""
-    counts = np.zeros(grid.n_cells, dtype=np.int64)
-    for cells in cells_per_individual:
-        counts[np.unique(cells)] += 1
-    return counts
+    """Per cell, how many individuals entered it: (rows * cols,) counts. (One pass over all
+    the individuals: a cell listed twice for one individual counts once.)"""
+    if not len(cells_per_individual):
+        return np.zeros(grid.n_cells, dtype=np.int64)
+    sizes = [len(c) for c in cells_per_individual]
+    cells = np.concatenate(cells_per_individual).astype(np.int64)
+    entered = np.zeros((len(sizes), grid.n_cells), dtype=bool)
+    entered[np.repeat(np.arange(len(sizes)), sizes), cells] = True
+    return entered.sum(axis=0, dtype=np.int64)
 
 
 def step_counts(

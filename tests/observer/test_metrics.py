@@ -154,3 +154,11 @@ def test_a_run_coarsened_at_once_equals_each_evaluation_coarsened():
     assert [g.tolist() for g in got] == [coarsen(c, fine, coarse).tolist() for c in runs]
     assert [g.tolist() for g in got][1] == [] and coarsen_all([], fine, coarse) == []
     assert coarsen_all([runs[1]], fine, coarse)[0].tolist() == []
+
+
+def test_an_individual_counts_once_in_a_cell_it_lists_twice():
+    grid = SQUARE.grid(8)
+    got = visit_counts([np.array([3, 3, 7]), np.array([], dtype=np.int64), np.array([7, 0])], grid)
+    assert got.dtype == np.int64 and len(got) == grid.n_cells
+    assert {int(c): int(n) for c, n in enumerate(got) if n} == {0: 1, 3: 1, 7: 2}
+    assert visit_counts([], grid).tolist() == [0] * grid.n_cells
