@@ -369,8 +369,12 @@ class Clock:
         while True:
             barrier = self._barrier_tick()
             if barrier != self._barrier:
-                if barrier is not None and self._barrier is not None and barrier > self._barrier:
-                    self._ticked(barrier - 1, out)  # the last shard of that tick stepped, or left
+                # the last shard of that tick stepped, or left; or every member was out of the
+                # barrier (their shards stood still, probed on), and the first back finds it on
+                # at a later tick: the world's tick follows, or a shard placed now would start
+                # behind ticks already passed
+                if barrier is not None and barrier > self.tick:
+                    self._ticked(barrier - 1, out)
                 self._barrier = barrier
                 self._dirty.update(dict.fromkeys(self.shards))  # every shard may be ready now
             if not self._dirty:

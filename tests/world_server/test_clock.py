@@ -364,9 +364,20 @@ REJOIN_BEHIND = (
 )
 
 
+# found by CI: every member out of the barrier, both back at later ticks, then an agent of
+# its own shard restarts while the others are away: the new shard started at the world's tick,
+# which had stayed at 0, three ticks behind the pool shard
+ALL_OUT_THEN_A_NEW_SHARD = (
+    2, [1, 2], "isolated", 2,
+    [("timer", 0), ("act", 0), ("act", 1), *[("act", 0)] * 14, ("leave", 0), ("join", 1),
+     ("join", 0)],
+)  # fmt: skip
+
+
 @settings(max_examples=200, deadline=None)
 @given(scenarios())
 @example(REJOIN_BEHIND)
+@example(ALL_OUT_THEN_A_NEW_SHARD)
 def test_random_event_orders_keep_the_lockstep_invariants(scenario):
     """Read off the command stream: never two acts taken for one robot's step (of one
     placement); every act taken is stepped, at its own tick, before its agent's next act is
