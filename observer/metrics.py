@@ -23,6 +23,7 @@ from typing import Literal
 import numpy as np
 
 from world_server.arena import CellGrid
+from world_server.trace import coarse_of
 
 SELECTIONS = ("best100", "all")
 
@@ -59,17 +60,17 @@ def visit_counts(cells_per_individual: Sequence[np.ndarray], grid: CellGrid) -> 
 
 
 def step_counts(
-    fine_cells: Sequence[np.ndarray], fine_steps: Sequence[np.ndarray], fine_cols: int,
-    grid: CellGrid, ratio: int,
+    fine_cells: Sequence[np.ndarray], fine_steps: Sequence[np.ndarray], fine: CellGrid,
+    grid: CellGrid,
 ) -> np.ndarray:  # fmt: skip
     """Per cell of `grid`, the time steps the individuals spent in it: (rows * cols,) counts,
-    from each individual's fine-grid cells and the steps in each (`world_server.trace`); a
-    coarse cell is `ratio` x `ratio` fine cells."""
+    from each individual's cells of the `fine` grid and the steps in each
+    (`world_server.trace`)."""
     if not len(fine_cells):
         return np.zeros(grid.n_cells, dtype=np.int64)
     cells = np.concatenate(fine_cells).astype(np.int64)
     steps = np.concatenate(fine_steps).astype(np.int64)
-    coarse = (cells // fine_cols // ratio) * grid.cols + (cells % fine_cols) // ratio
+    coarse = coarse_of(cells, fine, grid)
     return np.bincount(coarse, weights=steps, minlength=grid.n_cells).astype(np.int64)
 
 

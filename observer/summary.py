@@ -111,11 +111,9 @@ def _counts(
     if visits == "steps":
         if run.fine_steps is None:
             raise ValueError("visits = 'steps' needs the run loaded with steps=True")
-        fine = run.arena.grid(FINE_CELL_UNITS)
-        ratio = round(side / FINE_CELL_UNITS)
         return step_counts(
-            [run.fine_cells[i] for i in idx], [run.fine_steps[i] for i in idx], fine.cols,
-            grid, ratio,
+            [run.fine_cells[i] for i in idx], [run.fine_steps[i] for i in idx],
+            run.arena.grid(FINE_CELL_UNITS), grid,
         )  # fmt: skip
     return visit_counts([cells[i] for i in idx], grid)
 

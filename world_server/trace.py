@@ -151,7 +151,7 @@ def coarsen(fine_cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndar
     second or two at the observer's first evaluation end).
     """
     marked = np.zeros(coarse.n_cells, dtype=bool)
-    marked[_coarse_of(np.asarray(fine_cells, dtype=np.int64), fine, coarse)] = True
+    marked[coarse_of(np.asarray(fine_cells, dtype=np.int64), fine, coarse)] = True
     return np.flatnonzero(marked)
 
 
@@ -163,13 +163,13 @@ def coarsen_all(fine_cells: list[np.ndarray], fine: CellGrid, coarse: CellGrid) 
     counts = np.array([len(c) for c in fine_cells])
     cells = np.concatenate(fine_cells).astype(np.int64)
     marked = np.zeros((len(fine_cells), coarse.n_cells), dtype=bool)
-    marked[np.repeat(np.arange(len(fine_cells)), counts), _coarse_of(cells, fine, coarse)] = True
+    marked[np.repeat(np.arange(len(fine_cells)), counts), coarse_of(cells, fine, coarse)] = True
     rows, cols = np.nonzero(marked)
     return np.split(cols, np.cumsum(np.bincount(rows, minlength=len(fine_cells)))[:-1])
 
 
-def _coarse_of(cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:
-    """The coarse cell of each fine cell (int64 ids in, int64 ids out)."""
+def coarse_of(cells: np.ndarray, fine: CellGrid, coarse: CellGrid) -> np.ndarray:
+    """The coarse cell of each fine cell (int64 ids in, int64 ids out), repeats kept."""
     ratio = coarse.side_units / fine.side_units
     if abs(ratio - round(ratio)) > 1e-9 or coarse.origin != fine.origin:
         raise ValueError(

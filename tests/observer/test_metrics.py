@@ -60,9 +60,7 @@ def test_step_counts_add_the_time_spent_in_each_cell():
     traces = _track(paths)
     fine = SQUARE.grid(4)
     assert [int(t.fine_steps.sum()) for t in traces] == [30, 30, 30]
-    counts = step_counts(
-        [t.fine_cells for t in traces], [t.fine_steps for t in traces], fine.cols, grid, 2
-    )
+    counts = step_counts([t.fine_cells for t in traces], [t.fine_steps for t in traces], fine, grid)
     # cell 0: 3 passes of individual 0, 1 step of individual 1, all 30 of individual 2;
     # cell 1: 3 passes, and individual 1's other 29 steps
     assert counts[0] == 3 + 1 + 30 and counts[1] == 3 + 29 and counts[2:10].tolist() == [3] * 8
