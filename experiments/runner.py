@@ -138,7 +138,7 @@ def run_arena(
                 files[row].checkpoint(done, state)
                 if progress is not None:
                     progress(jobs[row], done, done * steps)
-            if act.done.all():
+            if agent.finished:
                 return
             loop.take_act(slots, act)
             for ended in loop.step():

@@ -333,7 +333,7 @@ class AgentNode:
                 for trace in self.agent.sms_traces:
                     self._cluster_pubs[trace.robot_id].put(codec.encode(trace))
                 self.agent.sms_traces.clear()
-            if act.done.all():
+            if self.agent.finished:
                 log.info(
                     "robots %s finished their %d evaluations",
                     list(robots),

@@ -43,6 +43,7 @@ def run(
         reports += reps
         if stop_after is not None and any(r.evaluation == stop_after for r in reps):
             return reports, agent, world, sense
+        assert agent.finished is bool(act.done.all())  # the flag the runner stops on
         if act.done.all():
             return reports, agent, world, sense
         res = world.step(act.commands)
@@ -107,7 +108,7 @@ def test_a_finished_run_given_a_larger_budget_continues_as_if_never_stopped():
     )
     for row, state in enumerate(states):
         longer.set_state(row, state)
-    assert not longer.done.any()
+    assert not longer.done.any() and not longer.finished
     tail, _, _, _ = _continue(longer, world, sense, 60)
     assert key(head) + key(tail) == key(full)
     # and a budget already spent stays done
@@ -116,7 +117,14 @@ def test_a_finished_run_given_a_larger_budget_continues_as_if_never_stopped():
     )
     for row, state in enumerate(states):
         same.set_state(row, state)
-    assert same.done.all()
+    assert same.done.all() and same.finished
+    # one robot's budget spent, the other's not: the batch is not finished
+    mixed = AgentBatch(
+        ids[:2], FITS[:2], [robot_seed(99, r) for r in ids[:2]],
+        config=AgentConfig(evaluations=8, steps=60),
+    )  # fmt: skip
+    mixed.set_state(0, states[0])
+    assert mixed.done.tolist() == [True, False] and not mixed.finished
 
 
 def test_a_discovery_checkpoint_from_before_swarm_inheritance_resumes_exactly():
@@ -178,6 +186,7 @@ def test_commands_stay_within_the_robot_limits_and_stop_when_done():
         act, reports = agent.act(Sense(tick, (0, 1), rng.random((2, 8)), np.zeros(2), np.zeros(2)))
         assert np.all(np.abs(act.commands[:, 0]) <= 1.0)
         assert np.all(np.abs(act.commands[:, 1]) <= 20.0)
+        assert agent.finished is (tick >= 5)
         if tick == 5:
             assert len(reports) == 2 and act.done.all()
             assert np.all(act.commands == 0)
