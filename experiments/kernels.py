@@ -19,6 +19,7 @@ from swarm_protocol.compiled import registered
 
 # every module that defines a kernel; a test checks that this list misses none
 KERNEL_MODULES = (
+    "world_server.physics",
     "world_server.world",
     "world_server.sensors",
     "world_server.trace",

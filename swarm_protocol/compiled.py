@@ -44,14 +44,27 @@ def registered() -> tuple[Callable[[], Callable], ...]:
     return tuple(_REGISTERED)
 
 
-def kernel(signature: str) -> Callable[[Callable], Callable[[], Callable]]:
-    """``fn`` -> a function that returns ``fn`` compiled for `signature` (once per process)."""
+def kernel(
+    signature: str, *, intrinsics: tuple[str, ...] = ()
+) -> Callable[[Callable], Callable[[], Callable]]:
+    """``fn`` -> a function that returns ``fn`` compiled for `signature` (once per process).
+
+    `intrinsics`: names of `swarm_protocol.native` that ``fn`` calls (C functions by address),
+    put into its module's namespace (where placeholders stand) when it is compiled: that module
+    imports numba, so it is imported only then. Such a kernel has no plain-Python form
+    (``compiled.python`` cannot run).
+    """
 
     def wrap(fn: Callable) -> Callable[[], Callable]:
         @functools.cache
         def compiled() -> Callable:
             with _scipy_hidden():
                 import numba
+
+                if intrinsics:
+                    from swarm_protocol import native
+
+                    fn.__globals__.update({name: getattr(native, name) for name in intrinsics})
 
                 options = {"error_model": "numpy"}  # x / 0 is inf or NaN, as in numpy
                 try:

@@ -40,6 +40,7 @@ import numpy as np
 import pymunk
 import pymunk.batch as pb
 
+from swarm_protocol.compiled import kernel
 from world_server.arena import Arena
 
 Mode = Literal["isolated", "shared"]
@@ -121,7 +122,7 @@ class Physics:
         self._active = self._active_mask = np.zeros(0, dtype=bool)
         self._stale = False  # robots came or went: native order and buffers to rebuild
         self._touched = True  # bodies or shapes added or removed since the last step
-        self._native_step, self._native_space = pb.lib.cpSpaceStep, self.space._space
+        self._advance = _advance()  # compiled (or loaded) now, before the first tick
         if mode == "shared":
             self._add_copy()
 
@@ -245,21 +246,26 @@ class Physics:
 
     def advance(self) -> np.ndarray:
         """Set the velocities of `velocity_buffer`, step, and return pymunk's positions in its
-        own body order, flat (a view of pymunk's buffer, valid until the next call)."""
+        own body order, flat (a view of pymunk's buffer, valid until the next call).
+
+        One kernel (`_advance`) sets the velocities, steps and gets the positions, calling
+        chipmunk's functions itself: through cffi, the five calls of a step of one robot cost
+        more than chipmunk's work in them. What `Space.step` does besides ``cpSpaceStep`` is
+        empty here (nothing added or removed since its last call, no collision handler or
+        callback installed), except after robots came or went: that step is pymunk's own.
+        """
         if self._stale:
             self.sync()
-        self._set_call()
         steps = 1 + self._settle_steps
+        set_velocities = True
         if self._touched:  # pymunk's bookkeeping: new bodies' checks, removed shapes released
+            self._set_call()
             self.space.step(1.0)
             self._touched = False
             steps -= 1
-        native_step, space = self._native_step, self._native_space
-        for _ in range(steps):
-            # what Space.step does besides this call is empty here: nothing was added or
-            # removed since its last call, and no collision handler or callback is installed
-            native_step(space, 1.0)
-        return self._get_call()
+            set_velocities = False
+        where = self._advance(self._native, steps, set_velocities)
+        return self._get_call.view(where)
 
     # -- internals ----------------------------------------------------------------------
     def _spawn(self, idx: int, xy: np.ndarray | tuple[float, float]) -> None:
@@ -359,6 +365,7 @@ class Physics:
         self._get_buf = pb.Buffer()  # pymunk owns (and may grow) the memory it writes into
         self._set_call = _BatchCall(self.space, pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
         self._get_call = _BatchCall(self.space, pb.BodyFields.POSITION, self._get_buf, set_=False)
+        self._native = _native_table(self.space, self._set_call, self._get_call)
 
     def _get_positions(self) -> np.ndarray:
         return self._get_call().reshape(-1, 2)
@@ -378,9 +385,10 @@ class _BatchCall:
 
     ``pymunk.batch.get_space_bodies`` and ``set_space_bodies`` build their cffi arguments on
     every call, which costs more than the copy itself for a few dozen robots. This runs the same
-    native iterators with the arguments built once. A get writes into pymunk's own buffer (the
-    iterator appends, growing it when needed); the numpy view of it is rebuilt only when the
-    buffer moves.
+    native iterators with the arguments built once (`_advance` runs them from compiled code,
+    with the addresses of `addresses`). A get writes into pymunk's own buffer (the iterator
+    appends, growing it when needed); the numpy view of it is rebuilt only when the buffer
+    moves.
     """
 
     def __init__(
@@ -398,8 +406,14 @@ class _BatchCall:
         self._each = pb.lib.cpSpaceEachBody
         self._num = self._array.num
         self._view = np.zeros(0)
-        self._where = None
+        self._where = -1
         self._count = -1
+
+    def addresses(self) -> tuple[int, int, int, int]:
+        """The iterator, its data, its float array (``pmFloatArray *``), the array's count."""
+        return (
+            _address(self._func), _address(self._data), _address(self._array), self._num
+        )  # fmt: skip
 
     def __call__(self) -> np.ndarray:
         if self._set:
@@ -407,11 +421,62 @@ class _BatchCall:
             self._each(self._space, self._func, self._data)
             self._array.num = self._num
             return self._view
-        array = self._array
-        array.num = 0
+        self._array.num = 0
         self._each(self._space, self._func, self._data)
-        if array.arr != self._where or self._count != array.num:  # pymunk's buffer moved
+        return self.view(_address(self._array.arr))
+
+    def view(self, where: int) -> np.ndarray:
+        """A get's values, pymunk's buffer being at address `where` now."""
+        array = self._array
+        if where != self._where or self._count != array.num:  # pymunk's buffer moved
             size = pb.ffi.sizeof("cpFloat") * array.num
             self._view = np.frombuffer(pb.ffi.buffer(array.arr, size))
-            self._where, self._count = array.arr, array.num
+            self._where, self._count = where, array.num
         return self._view
+
+
+def _address(cdata) -> int:
+    return int(pb.ffi.cast("uintptr_t", cdata))
+
+
+# `_advance`'s table: what it calls, with what, and where pymunk's get buffer's pointer is
+(_STEP, _EACH, _SPACE, _SET_FUNC, _SET_DATA, _SET_NUM, _SET_COUNT, _GET_FUNC, _GET_DATA,
+ _GET_NUM, _GET_ARR) = range(11)  # fmt: skip
+
+
+def _native_table(space: pymunk.Space, set_call: _BatchCall, get_call: _BatchCall) -> np.ndarray:
+    """The addresses `_advance` works with, valid while `space` and both calls live."""
+    ffi, lib = pb.ffi, pb.lib
+    set_func, set_data, set_array, set_count = set_call.addresses()
+    get_func, get_data, get_array, _ = get_call.addresses()
+    num, arr = ffi.offsetof("pmFloatArray", "num"), ffi.offsetof("pmFloatArray", "arr")
+    return np.array(
+        [
+            _address(ffi.addressof(lib, "cpSpaceStep")),
+            _address(ffi.addressof(lib, "cpSpaceEachBody")), _address(space._space), set_func,
+            set_data, set_array + num, set_count, get_func, get_data, get_array + num,
+            get_array + arr,
+        ],
+        dtype=np.int64,
+    )  # fmt: skip
+
+
+# swarm_protocol.native's intrinsics, which `kernel` puts here when `_advance` is compiled
+call_p_f8 = call_ppp = store_i32 = load_i64 = None
+
+
+@kernel("i8(i8[::1], i8, b1)", intrinsics=("call_p_f8", "call_ppp", "store_i32", "load_i64"))
+def _advance(table, steps, set_velocities):
+    """`Physics.advance` in chipmunk's own functions (`table`: `_native_table`): the
+    velocities set (with `set_velocities`), `steps` steps of dt = 1, the positions got; returns
+    where pymunk's get buffer is now (it may move when it grows)."""
+    each, space = table[_EACH], table[_SPACE]
+    if set_velocities:
+        store_i32(table[_SET_NUM], 0)  # the set iterator reads from the start of the array
+        call_ppp(each, space, table[_SET_FUNC], table[_SET_DATA])
+        store_i32(table[_SET_NUM], table[_SET_COUNT])
+    for _ in range(steps):
+        call_p_f8(table[_STEP], space, 1.0)
+    store_i32(table[_GET_NUM], 0)  # the get iterator appends to the array
+    call_ppp(each, space, table[_GET_FUNC], table[_GET_DATA])
+    return load_i64(table[_GET_ARR])

@@ -225,6 +225,47 @@ def test_adding_a_thousand_robots_rebuilds_the_hash_and_native_order_only_a_few_
     assert world.active.all() and len(world.xy) == 1000
 
 
+@pytest.mark.parametrize("mode", ["isolated", "shared"])
+def test_the_compiled_step_moves_robots_as_pymunks_own_api_does(mode):
+    """`Physics.advance` calls chipmunk's functions from a kernel, by address. A copy of the
+    same robots stepped through pymunk's public API (a body's velocity and position, one
+    `Space.step` per pymunk step) ends every step at the same positions, bit for bit: with
+    robots added (pymunk's buffers grow and move) and removed in between."""
+    from world_server.physics import Physics
+    from world_server.world import start_layout
+
+    arena = load_arena("hard")
+    fast, ref = (Physics(arena, R, mode=mode) for _ in range(2))
+    steps = 1 + (fast.config.settle_steps_isolated if mode == "isolated" else 3)
+    rng = np.random.default_rng(3)
+    spots = start_layout(arena, R)  # apart from each other: a shared arena's robots touch
+    for p in (fast, ref):
+        p.add_robot(tuple(spots[0]))
+    hit_wall = False
+    for t in range(240):
+        if t in (40, 41, 120):  # one, then many: pymunk's batch buffers outgrow their memory
+            for p in (fast, ref):
+                for xy in spots[p.capacity : p.capacity + (1 if t == 40 else 24)]:
+                    p.add_robot(tuple(xy))
+        if t == 80:
+            for p in (fast, ref):
+                p.remove_robot(1)
+        velocity = rng.uniform(-1, 1, size=(fast.capacity, 2))
+        got = fast.step(velocity)
+        for i, body in enumerate(ref._bodies):
+            if body is not None:
+                body.velocity = tuple(velocity[i])
+        for _ in range(steps):
+            ref.space.step(1.0)
+        want = np.full((ref.capacity, 2), np.nan)
+        for i, body in enumerate(ref._bodies):
+            if body is not None:
+                want[i] = np.array(body.position) - ref.offsets[i]
+        assert np.array_equal(got, want, equal_nan=True), f"step {t}"
+        hit_wall |= bool(_wall_overlap(arena, got[np.isfinite(got[:, 0])]).max() > -0.5)
+    assert fast.capacity > 20 and hit_wall
+
+
 def test_shapes_replaced_by_resets_are_released():
     """A reset replaces a robot's pymunk body and shape. pymunk keeps removed shapes until
     its next `Space.step`; the physics steps natively when nothing changed, so it must still
