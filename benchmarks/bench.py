@@ -5,9 +5,10 @@ and 64 in shared mode, on one core. Robots are driven by commands that change ev
 (like a controller crossing a corridor), so they drive, turn and bang into walls.
 
 ``--pipeline``: the in-process runner's whole loop (world, agents, visit traces, result
-files), for N = 1, 64, 1024 runs of one fitness in one process, in steady state: a run of two
-evaluations of T steps less a run of one, after a warm-up (so the start-up of a process, its
-imports and its kernels, is not in it: ``--startup`` times that on its own).
+files), for N = 1, 64, 1024 runs of one fitness in one process, in steady state: the time
+from a run's first evaluation end to its third (two evaluations of T steps, with their ends),
+after a warm-up (so the start-up of a process, its imports and its kernels, is not in it:
+``--startup`` times that on its own).
 
 ``--agent``: the agent core alone (controller, clustering, fitness, evaluation ends every
 T = 2000 steps) for K = 1, 64, 1024 robots of one fitness. The sense stream is recorded
@@ -108,8 +109,16 @@ def agent_rows(quick: bool) -> Iterator[dict]:
 
 
 def _run_arena_s(
-    fitness: str | list[str], n: int, steps: int, evaluations: int, *, record: bool = False
+    fitness: str | list[str],
+    n: int,
+    steps: int,
+    evaluations: int,
+    *,
+    record: bool = False,
+    ends: dict[int, float] | None = None,
 ) -> float:
+    """Seconds of one `run_arena` of `n` runs of each fitness. `ends`, if given, receives the
+    time (perf_counter) at which the last run reported each evaluation done (1, 2, ...)."""
     import tempfile
     from pathlib import Path
 
@@ -119,20 +128,33 @@ def _run_arena_s(
     cfg = ExperimentConfig().replace("run", evaluations=evaluations, steps=steps)
     names = [fitness] if isinstance(fitness, str) else fitness
     jobs = [Job("hard", f, k) for f in names for k in range(n)]
+    reported: dict[int, int] = {}
+
+    def progress(job: Job, done: int, robot_steps: int) -> None:
+        reported[done] = reported.get(done, 0) + 1
+        if ends is not None and done and reported[done] == len(jobs):
+            ends[done] = time.perf_counter()
+
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        run_arena(jobs, cfg, Path(tmp), record=record)
+        run_arena(jobs, cfg, Path(tmp), record=record, progress=progress)
         return time.perf_counter() - start
 
 
 def bench_pipeline(fitness: str, n: int, *, steps: int) -> float:
-    """Robot-steps/s of `run_arena` for `n` runs of `fitness` in steady state: a run of two
-    evaluations of `steps` less a run of one (best of two each), after a warm-up run, so the
-    figure is the ticks' (with one evaluation end) and not the set-up's."""
+    """Robot-steps/s of `run_arena` for `n` runs of `fitness` in steady state: the time from
+    the first evaluation end to the third of one run, two evaluations of `steps` ticks with
+    their evaluation ends (fitness, the ES, the result files), best of two runs, after a
+    warm-up run. The set-up of a run and its first evaluation (caches filling) are not in it,
+    and one clock measures it: two timings of separate runs subtracted, as this bench did
+    before, give nonsense when the machine's speed drifts between them."""
     _run_arena_s(fitness, n, min(steps, 100), 1)  # warm-up: imports, kernels, caches
-    one = min(_run_arena_s(fitness, n, steps, 1) for _ in range(2))
-    two = min(_run_arena_s(fitness, n, steps, 2) for _ in range(2))
-    return n * steps / max(two - one, 1e-9)
+    best = np.inf
+    for _ in range(2):
+        ends: dict[int, float] = {}
+        _run_arena_s(fitness, n, steps, 3, ends=ends)
+        best = min(best, ends[3] - ends[1])
+    return n * steps * 2 / best
 
 
 def pipeline_rows(quick: bool) -> Iterator[dict]:
