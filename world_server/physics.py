@@ -449,6 +449,12 @@ def _native_table(space: pymunk.Space, set_call: _BatchCall, get_call: _BatchCal
     ffi, lib = pb.ffi, pb.lib
     set_func, set_data, set_array, set_count = set_call.addresses()
     get_func, get_data, get_array, _ = get_call.addresses()
+    fields = dict(ffi.typeof("pmFloatArray").fields)
+    if (ffi.sizeof(fields["num"].type), ffi.sizeof(fields["arr"].type)) != (4, 8):
+        raise RuntimeError(  # `_advance` writes num as an int32 and reads arr as a pointer
+            "pymunk's pmFloatArray is not {int num; ...; double *arr}: this pymunk is not one "
+            "that world_server.physics supports (pyproject.toml pins the range)"
+        )
     num, arr = ffi.offsetof("pmFloatArray", "num"), ffi.offsetof("pmFloatArray", "arr")
     return np.array(
         [
