@@ -257,14 +257,13 @@ class Physics:
         if self._stale:
             self.sync()
         steps = 1 + self._settle_steps
-        set_velocities = True
         if self._touched:  # pymunk's bookkeeping: new bodies' checks, removed shapes released
-            self._set_call()
+            self._advance(self._native, 0, True)  # the velocities only
             self.space.step(1.0)
             self._touched = False
-            steps -= 1
-            set_velocities = False
-        where = self._advance(self._native, steps, set_velocities)
+            where = self._advance(self._native, steps - 1, False)
+        else:
+            where = self._advance(self._native, steps, True)
         return self._get_call.view(where)
 
     # -- internals ----------------------------------------------------------------------
@@ -363,12 +362,12 @@ class Physics:
         self._vel = np.zeros(2 * n_bodies)
         self._vel_buf.set_float_buf(self._vel)
         self._get_buf = pb.Buffer()  # pymunk owns (and may grow) the memory it writes into
-        self._set_call = _BatchCall(self.space, pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
-        self._get_call = _BatchCall(self.space, pb.BodyFields.POSITION, self._get_buf, set_=False)
+        self._set_call = _BatchCall(pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
+        self._get_call = _BatchCall(pb.BodyFields.POSITION, self._get_buf, set_=False)
         self._native = _native_table(self.space, self._set_call, self._get_call)
 
     def _get_positions(self) -> np.ndarray:
-        return self._get_call().reshape(-1, 2)
+        return self._get_call.view(self._advance(self._native, 0, False)).reshape(-1, 2)
 
 
 def _hash_size(copies: int, mode: str) -> int:
@@ -381,29 +380,23 @@ def _hash_size(copies: int, mode: str) -> int:
 
 
 class _BatchCall:
-    """`pymunk.batch` get or set of one field, with the cffi arguments built once.
+    """The cffi arguments of a `pymunk.batch` get or set of one field, built once.
 
     ``pymunk.batch.get_space_bodies`` and ``set_space_bodies`` build their cffi arguments on
-    every call, which costs more than the copy itself for a few dozen robots. This runs the same
-    native iterators with the arguments built once (`_advance` runs them from compiled code,
-    with the addresses of `addresses`). A get writes into pymunk's own buffer (the iterator
-    appends, growing it when needed); the numpy view of it is rebuilt only when the buffer
-    moves.
+    every call, which costs more than the copy itself for a few dozen robots. `_advance` runs
+    the same native iterators from compiled code, with the addresses of `addresses`. A get
+    writes into pymunk's own buffer (the iterator appends, growing it when needed); the numpy
+    view of it (`view`) is rebuilt only when the buffer moves.
     """
 
-    def __init__(
-        self, space: pymunk.Space, fields: pb.BodyFields, buffer: pb.Buffer, *, set_: bool
-    ) -> None:
-        self._space = space._space
+    def __init__(self, fields: pb.BodyFields, buffer: pb.Buffer, *, set_: bool) -> None:
         self._array = buffer._float_arr
-        self._set = set_
         self._data = pb.ffi.new("pmBatchedData *")
         self._data.fields = fields.value
         self._data.floatArray = self._array
         self._data.intArray = buffer._int_arr
         name = "pmSpaceBodySetIteratorFuncBatched" if set_ else "pmSpaceBodyGetIteratorFuncBatched"
         self._func = pb.ffi.addressof(pb.lib, name)
-        self._each = pb.lib.cpSpaceEachBody
         self._num = self._array.num
         self._view = np.zeros(0)
         self._where = -1
@@ -414,16 +407,6 @@ class _BatchCall:
         return (
             _address(self._func), _address(self._data), _address(self._array), self._num
         )  # fmt: skip
-
-    def __call__(self) -> np.ndarray:
-        if self._set:
-            self._array.num = 0  # the set iterator reads from the start of the array
-            self._each(self._space, self._func, self._data)
-            self._array.num = self._num
-            return self._view
-        self._array.num = 0
-        self._each(self._space, self._func, self._data)
-        return self.view(_address(self._array.arr))
 
     def view(self, where: int) -> np.ndarray:
         """A get's values, pymunk's buffer being at address `where` now."""
