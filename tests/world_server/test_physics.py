@@ -230,20 +230,22 @@ def test_the_compiled_step_moves_robots_as_pymunks_own_api_does(mode):
     """`Physics.advance` calls chipmunk's functions from a kernel, by address. A copy of the
     same robots stepped through pymunk's public API (a body's velocity and position, one
     `Space.step` per pymunk step) ends every step at the same positions, bit for bit: with
-    robots added (pymunk's buffers grow and move) and removed in between."""
+    robots added and removed in between (the native order and pymunk's buffers rebuilt, the
+    first step after each change pymunk's own)."""
     from world_server.physics import Physics
     from world_server.world import start_layout
 
     arena = load_arena("hard")
     fast, ref = (Physics(arena, R, mode=mode) for _ in range(2))
-    steps = 1 + (fast.config.settle_steps_isolated if mode == "isolated" else 3)
+    cfg = fast.config
+    steps = 1 + (cfg.settle_steps_isolated if mode == "isolated" else cfg.settle_steps_shared)
     rng = np.random.default_rng(3)
     spots = start_layout(arena, R)  # apart from each other: a shared arena's robots touch
     for p in (fast, ref):
         p.add_robot(tuple(spots[0]))
     hit_wall = False
     for t in range(240):
-        if t in (40, 41, 120):  # one, then many: pymunk's batch buffers outgrow their memory
+        if t in (40, 41, 120):  # one robot, then many
             for p in (fast, ref):
                 for xy in spots[p.capacity : p.capacity + (1 if t == 40 else 24)]:
                     p.add_robot(tuple(xy))
