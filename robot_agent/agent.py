@@ -135,7 +135,7 @@ class AgentBatch:
         self.evaluation = np.zeros(self.k, dtype=np.int64)
         self.step = 0
         self.done = np.zeros(self.k, dtype=bool)
-        self.finished = False  # every robot done: ``done.all()``, kept as a bool (one a tick)
+        self.finished = False  # ``done.all()`` as a bool, for the loops that test it every tick
         self._scale = np.array([self.robot.max_translation_units, self.robot.max_rotation_deg])
         # what the robots sensed and did at the last tick, completed by the next sense and
         # handed to the fitnesses then: readings (K, 8), motor outputs (K, 2), sms (K, d)
