@@ -45,6 +45,7 @@ def unpackb(data: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> Any:
 # robot ids match the key they came on; anything wrong raises MessageError(kind, detail).
 
 import math as _math  # noqa: E402
+import sys as _sys  # noqa: E402
 
 import numpy as _np  # noqa: E402
 
@@ -61,6 +62,15 @@ _DTYPES = {
 }
 _F8, _F8N = _DTYPES["<f8"]
 _I8, _I8N = _DTYPES["<i8"]
+_U1 = _DTYPES["u1"][0]
+_BYTES = (bytes, bytearray)
+# The sense and the act are decoded and encoded every tick by every agent, each time with caches
+# that the swarm's other processes have flushed, where each numpy call costs 15-40 us instead
+# of 2-5 (docs/results/benchmarks.md). So their paths make as few numpy calls as they can:
+# on a little-endian machine the wire order is the native one, and a buffer's writable copy is
+# a bytearray viewed as an array, one call instead of frombuffer().astype().
+_WIRE_IS_NATIVE = _sys.byteorder == "little"
+_sum, _min = _np.add.reduce, _np.minimum.reduce  # without ndarray.sum's Python wrapper
 
 
 def _arr(a: _np.ndarray, dtype: str) -> bytes:
@@ -68,7 +78,14 @@ def _arr(a: _np.ndarray, dtype: str) -> bytes:
 
 
 def _concat(parts: list, dtype: str) -> bytes:
-    return b"".join(_np.ascontiguousarray(a, dtype=dtype).tobytes() for a in parts)
+    return b"".join([_np.ascontiguousarray(a, dtype=dtype).tobytes() for a in parts])
+
+
+def _copy(raw: bytes, wire: _np.dtype, native: _np.dtype) -> _np.ndarray:
+    """A writable native-order array of the little-endian buffer `raw`."""
+    if _WIRE_IS_NATIVE:
+        return _np.frombuffer(bytearray(raw), dtype=native)
+    return _np.frombuffer(raw, dtype=wire).astype(native)
 
 
 _XY, _POSE = 1, 2  # a Sense's optional parts
@@ -101,8 +118,8 @@ def encode(msg: object) -> bytes:
             "k": "act",
             "tick": msg.tick,
             "robots": list(msg.robot_ids),
-            "f": _concat(floats, "<f8"),
-            "i": _concat([msg.evaluation, msg.step], "<i8"),
+            "f": _concat(floats, "<f8") if floats[1:] else _arr(msg.commands, "<f8"),
+            "i": _arr(msg.evaluation, "<i8") + _arr(msg.step, "<i8"),
             "done": _arr(msg.done, "u1"),
             "place": msg.place is not None,
         }
@@ -264,7 +281,7 @@ def _array(
     nan_ok: bool = False,
 ) -> _np.ndarray:
     raw = d[key]
-    if not isinstance(raw, bytes | bytearray):
+    if not isinstance(raw, _BYTES):
         raise MessageError("bad-field", f"{key} must be bytes")
     wire, native = _DTYPES[dtype]
     size = wire.itemsize * _math.prod(shape)
@@ -272,15 +289,14 @@ def _array(
         raise MessageError(
             "wrong-shape", f"{key} holds {len(raw)} bytes, expected {size} for shape {shape}"
         )
-    # a writable copy in native byte order (a no-op conversion on little-endian machines)
-    a = _np.frombuffer(raw, dtype=wire).astype(native).reshape(shape)
+    a = _copy(raw, wire, native).reshape(shape)
     if finite and native.kind == "f":
         # one reduction on the common path: a sum is finite only if every term is (an
         # overflowing sum of huge finite values falls through to the exact check)
         if nan_ok:
             bad = bool(_np.isinf(a).any())
         else:
-            bad = not _math.isfinite(a.sum()) and not bool(_np.isfinite(a).all())
+            bad = not _math.isfinite(_sum(a, None)) and not bool(_np.isfinite(a).all())
         if bad:
             raise MessageError("non-finite", f"{key} has non-finite values")
     return a
@@ -298,13 +314,14 @@ def _floats(d: dict, key: str, size: int, exact: int) -> _np.ndarray:
     `exact` values must be finite and the rest finite or NaN (position and pose rows of robots
     they do not concern)."""
     raw = d[key]
-    if not isinstance(raw, bytes | bytearray):
+    if not isinstance(raw, _BYTES):
         raise MessageError("bad-field", f"{key} must be bytes")
     if len(raw) != 8 * size:
         raise MessageError("wrong-shape", f"{key} holds {len(raw)} bytes, expected {8 * size}")
-    a = _np.frombuffer(raw, dtype=_F8).astype(_F8N)
-    head = a[:exact]
-    if not _math.isfinite(head.sum()) and not bool(_np.isfinite(head).all()):
+    a = _copy(raw, _F8, _F8N)
+    head = a[:exact] if exact < size else a
+    # one reduction on the common path, as in `_array`
+    if not _math.isfinite(_sum(head)) and not bool(_np.isfinite(head).all()):
         raise MessageError("non-finite", f"{key} has non-finite values")
     if exact < size and bool(_np.isinf(a[exact:]).any()):
         raise MessageError("non-finite", f"{key} has infinite values")
@@ -338,15 +355,20 @@ def _act(d: dict, _rid: int | None, rids: tuple[int, ...] | None) -> _m.Act:
         raise MessageError("bad-field", "place must be a boolean")
     f = _floats(d, "f", 5 * k if placing else 2 * k, 2 * k)
     raw = d["i"]
-    if not isinstance(raw, bytes | bytearray) or len(raw) != 16 * k:
+    if not isinstance(raw, _BYTES) or len(raw) != 16 * k:
         raise MessageError("wrong-shape", f"i must hold {16 * k} bytes")
-    ints = _np.frombuffer(raw, dtype=_I8).astype(_I8N)
+    ints = _copy(raw, _I8, _I8N)
     step = ints[k:]
-    if not placing and step.min(initial=0) < 0:
+    if not placing and _min(step, initial=0) < 0:
         raise MessageError("bad-field", "a negative step is only for an act that places")
+    done = d["done"]
+    if not isinstance(done, _BYTES):
+        raise MessageError("bad-field", "done must be bytes")
+    if len(done) != k:
+        raise MessageError("wrong-shape", f"done holds {len(done)} bytes, expected {k}")
     return _m.Act(
         _int(d, "tick"), ids, f[: 2 * k].reshape(k, 2), ints[:k], step,
-        _array(d, "done", "u1", (k,)).astype(bool),
+        _np.frombuffer(done, dtype=_U1).astype(bool),  # a copy: any nonzero byte is True
         f[2 * k :].reshape(k, 3) if placing else None,
     )  # fmt: skip
 

@@ -139,6 +139,12 @@ def test_random_msgpack_structures_are_refused_cleanly(kind, obj):
             "path_xy",
             "v",
             "k",
+            "f",  # the per-tick messages' own fields
+            "i",
+            "done",
+            "place",
+            "layout",
+            "inc",
         ]
     ),
     value=msgpack_values,
@@ -194,6 +200,32 @@ def test_a_malformed_sms_trace_is_refused(change):
     d.update(change)
     with pytest.raises(MessageError):
         codec.decode(codec.packb(d), "clusters", robot_id=3)
+
+
+def test_the_per_tick_arrays_decode_as_writable_native_copies():
+    """The agent and the world write into what a sense and an act decode to; every decode is
+    its own copy, never a view of the payload or of another decode. A done byte is true when
+    it is not zero, whatever its value."""
+    for kind in ("sense", "act"):
+        payload = codec.encode(_valid(kind))
+        first = codec.decode(payload, kind, robot_ids=(3, 4))
+        arrays = [v for v in first if isinstance(v, np.ndarray)]
+        assert len(arrays) == (3 if kind == "sense" else 4)
+        for a in arrays:
+            assert a.flags.writeable and a.flags.c_contiguous and a.dtype.isnative
+            a[...] = 7
+        again = codec.decode(payload, kind, robot_ids=(3, 4))
+        assert np.array_equal(again[2], _valid(kind)[2])
+    d = codec.unpackb(codec.encode(_valid("act")))
+    d["done"] = bytes([2, 0])
+    act = codec.decode(codec.packb(d), "act", robot_ids=(3, 4))
+    assert act.done.dtype == bool and act.done.tolist() == [True, False]
+    assert act.evaluation.dtype == np.int64 and act.step.dtype == np.int64
+    for bad, kind in ((b"\x00", "wrong-shape"), ([0, 0], "bad-field")):
+        d["done"] = bad
+        with pytest.raises(MessageError) as err:
+            codec.decode(codec.packb(d), "act", robot_ids=(3, 4))
+        assert err.value.kind == kind
 
 
 def test_huge_finite_numbers_pass_although_their_sum_overflows():
