@@ -110,7 +110,7 @@ def run_arena(
     try:
         sense = loop.sense(slots, ids, tick=loop.tick, position=True)
         while True:
-            act, reports = agent.act(sense)
+            act, reports = agent.act(sense, copy=False)  # taken before the next act
             if reports:  # a recorded evaluation's sms come with its report
                 sms_of = {t.robot_id: t for t in agent.sms_traces}
                 agent.sms_traces.clear()

@@ -215,8 +215,13 @@ class AgentBatch:
         return index, clusters
 
     # -- the per-tick interface ---------------------------------------------------------------
-    def act(self, sense: Sense) -> tuple[Act, list[EvalReport]]:
-        """Answer one `Sense` with one `Act`; returns the reports of evaluations that ended."""
+    def act(self, sense: Sense, *, copy: bool = True) -> tuple[Act, list[EvalReport]]:
+        """Answer one `Sense` with one `Act`; returns the reports of evaluations that ended.
+
+        ``copy=False``: the Act's arrays are the batch's own, valid until the next call, for a
+        caller that is done with the Act by then (encodes it, or copies it into a world's
+        arrays). It saves four copies a tick, which cost an agent process of a swarm 25 us:
+        each call there finds caches the other processes flushed."""
         if sense.robot_ids != self.robot_ids:
             raise ValueError(
                 f"sense for robots {sense.robot_ids}, this batch hosts {self.robot_ids}"
@@ -239,15 +244,24 @@ class AgentBatch:
                 reports = self._end_evaluations(sense)
                 self.step = 0
         readings = sense.readings
-        if readings.dtype != np.float64 or not readings.flags.c_contiguous:
-            readings = np.ascontiguousarray(readings, dtype=np.float64)
-        self._tick_kernel(
-            self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
-            self._motors, self._sms, self._commands,
-        )  # fmt: skip
+        try:  # the kernel refuses anything but a writable C-contiguous float64 (K, 8) array
+            self._tick_kernel(
+                self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
+                self._motors, self._sms, self._commands,
+            )  # fmt: skip
+        except TypeError:  # as the codec's and the world loop's are; a copy of any other
+            readings = np.array(readings, dtype=np.float64, order="C")
+            self._tick_kernel(
+                self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
+                self._motors, self._sms, self._commands,
+            )  # fmt: skip
         self._pending = True
         step = self._step_of
-        step[:] = self.step
+        step.fill(self.step)
+        if not copy:
+            return Act(
+                sense.tick, self.robot_ids, self._commands, self.evaluation, step, self.done
+            ), reports  # fmt: skip
         act = Act(
             sense.tick,
             self.robot_ids,

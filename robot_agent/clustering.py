@@ -251,16 +251,23 @@ class EpsilonMeans:
 
     def observe(self, x: np.ndarray) -> None:
         """Assign one sensori-motor vector per robot, x (K, d); ``joined`` says to which."""
-        if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.c_contiguous:
-            x = np.ascontiguousarray(x, dtype=float)
-        if not x.flags.writeable:  # a read-only array is another signature: another compile
-            x = x.copy()
-        if x.shape != self._shape:
-            raise ValueError(f"expected ({self.n_robots}, {self.dim}) vectors, got {x.shape}")
-        largest = self._kernel(
-            x, self.centroids, self._filter, self.counts, self.n, self.overflow, self._scale,
-            self.epsilon, self.max_clusters, self._acc, self.joined,
-        )  # fmt: skip
+        if getattr(x, "shape", None) != self._shape:
+            x = np.asarray(x)
+            if x.shape != self._shape:
+                raise ValueError(f"expected ({self.n_robots}, {self.dim}) vectors, got {x.shape}")
+        try:  # the kernel refuses anything but a writable C-contiguous float64 array; the
+            # agent's rows are one, and every check made here first would cost a swarm's agent
+            # a few us a tick (its caches are cold)
+            largest = self._kernel(
+                x, self.centroids, self._filter, self.counts, self.n, self.overflow, self._scale,
+                self.epsilon, self.max_clusters, self._acc, self.joined,
+            )  # fmt: skip
+        except TypeError:  # another dtype or layout, or read-only: a copy that is one
+            largest = self._kernel(
+                np.array(x, dtype=np.float64, order="C"), self.centroids, self._filter,
+                self.counts, self.n, self.overflow, self._scale, self.epsilon,
+                self.max_clusters, self._acc, self.joined,
+            )  # fmt: skip
         if largest >= self.centroids.shape[1]:
             self._ensure(largest + 1)
 

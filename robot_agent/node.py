@@ -138,11 +138,10 @@ class AgentNode:
 
     # -- control events, handled between senses -------------------------------------------------
     def _handle_control(self) -> None:
-        while True:
-            try:
-                event = self._control.get_nowait()
-            except queue.Empty:
-                return
+        control = self._control  # only this thread takes from it
+        # checked before each take: an Empty raised every tick costs a swarm's agent 15-20 us
+        while not control.empty():
+            event = control.get_nowait()
             if event[0] == "progress":
                 try:
                     self._progress = codec.decode(event[1], "progress").rows
@@ -323,7 +322,7 @@ class AgentNode:
                 self._resend_overdue(now)
             if not self._placed(sense):
                 continue
-            act, reports = self.agent.act(sense)
+            act, reports = self.agent.act(sense, copy=False)  # encoded at once
             self._act_pub.put(codec.encode(act))
             if reports:
                 self._checkpoint(reports, sense)

@@ -254,3 +254,63 @@ def test_the_batch_hands_ticks_to_every_fitness_that_observes_them():
     by_fit = {FITS[r.robot_id]: r for r in reports}
     assert by_fit["curiosity"].sms_count > 1 and by_fit["curiosity"].fitness > 0
     assert by_fit["displacement"].fitness > 0
+
+
+def _lockstep(agents_and_feeds, ticks, steps=30):
+    """Step each (agent, readings of a tick -> readings it is handed) pair through the same
+    world motion; returns every tick's acts as (commands, evaluation, step, done) copies."""
+    world = World("hard")
+    world.add_robots(2)
+    out = [[] for _ in agents_and_feeds]
+    readings = world.sense()
+    for tick in range(ticks):
+        for (agent, feed, copy), acts in zip(agents_and_feeds, out, strict=True):
+            sense = Sense(tick, agent.robot_ids, feed(readings), np.zeros(2), np.zeros(2))
+            act, _ = agent.act(sense, copy=copy)
+            acts.append(tuple(np.array(a) for a in act[2:6]))
+        res = world.step(act.commands)
+        readings = res.readings
+        if (act.step == steps - 1).any():
+            world.reset(np.flatnonzero(act.step == steps - 1))
+            readings = world.sense()
+    return out
+
+
+def _pair(seed=3, steps=30):
+    cfg = AgentConfig(evaluations=3, steps=steps)
+    return AgentBatch([0, 1], ["curiosity", "displacement"], [robot_seed(seed, r) for r in (0, 1)],
+                      config=cfg)  # fmt: skip
+
+
+def test_an_act_without_copies_is_the_same_act_in_the_batchs_own_arrays():
+    copied, own = _pair(), _pair()
+    same = lambda r: r  # noqa: E731
+    a, b = _lockstep([(copied, same, True), (own, same, False)], ticks=75)
+    for x, y in zip(a, b, strict=True):  # 75 ticks: two evaluation ends
+        assert all(np.array_equal(u, v) for u, v in zip(x, y, strict=True))
+    sense = Sense(75, own.robot_ids, np.full((2, 8), 0.5), np.zeros(2), np.zeros(2))
+    act, _ = own.act(sense, copy=False)
+    assert act.commands is own._commands and act.evaluation is own.evaluation
+    assert act.done is own.done
+    act, _ = copied.act(sense)
+    assert not np.shares_memory(act.commands, copied._commands)
+    assert not np.shares_memory(act.evaluation, copied.evaluation)
+
+
+@pytest.mark.parametrize(
+    "feed",
+    [
+        lambda r: np.asfortranarray(r),
+        lambda r: np.repeat(r, 2, axis=1)[:, ::2],  # a strided view
+        lambda r: np.frombuffer(r.tobytes()).reshape(r.shape),  # read-only
+    ],
+    ids=["fortran-order", "strided", "read-only"],
+)
+def test_readings_of_any_layout_give_the_act_of_c_contiguous_ones(feed):
+    """The tick kernel takes only C-contiguous writable float64; others are copied first."""
+    reference, other = _pair(), _pair()
+    a, b = _lockstep([(reference, np.ascontiguousarray, True), (other, feed, True)], ticks=40)
+    assert all(
+        np.array_equal(u, v) for x, y in zip(a, b, strict=True) for u, v in zip(x, y, strict=True)
+    )
+    assert np.array_equal(reference.clusters.counts, other.clusters.counts)

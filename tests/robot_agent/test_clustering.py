@@ -199,3 +199,27 @@ def test_vectors_of_the_wrong_shape_are_refused_before_the_compiled_search():
             em.observe(bad)
     em.observe(np.zeros((2, 3)))
     assert em.n.tolist() == [1, 1]
+
+
+@pytest.mark.parametrize(
+    "layout",
+    [
+        lambda x: x.astype(np.float32),
+        lambda x: np.asfortranarray(x),
+        lambda x: np.frombuffer(x.tobytes()).reshape(x.shape),  # read-only
+        lambda x: x.tolist(),
+    ],
+    ids=["float32", "fortran-order", "read-only", "list"],
+)
+def test_vectors_of_any_dtype_or_layout_cluster_as_c_float64_ones(layout):
+    """The compiled search takes only writable C-contiguous float64 (K, d); others are copied
+    to that first, with the same values (the float32 vectors are exact in float64)."""
+    rng = np.random.default_rng(5)
+    stream = rng.random((200, 2, 3)).astype(np.float32).astype(np.float64)
+    a, b = EpsilonMeans(0.3, 3, n_robots=2), EpsilonMeans(0.3, 3, n_robots=2)
+    for x in stream:
+        a.observe(np.ascontiguousarray(x))
+        b.observe(layout(x))
+        assert np.array_equal(a.joined, b.joined)
+    assert np.array_equal(a.counts, b.counts) and np.array_equal(a.centroids, b.centroids)
+    assert a.n.min() > 1  # more than one state: the stream exercised the search
