@@ -297,7 +297,7 @@ class WorldLoop:
             readings, trans, rot, xy = self.readings, self.trans, self.rot, self.stepped_xy
         else:
             readings, trans, rot = self.readings[slots], self.trans[slots], self.rot[slots]
-            xy = self.stepped_xy[slots]
+            xy = self.stepped_xy[slots] if position else None
         start = None
         if self._began and self.protocol == "embodied":
             began = self.began[slots]

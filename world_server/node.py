@@ -113,10 +113,13 @@ class WorldNode:
             on_ended=self._publish_trace,
             on_ticked=self._ticked,
             on_joined=self._declare_sense,
-            on_left=lambda agent_id: self._sense_pubs.pop(agent_id).undeclare(),
+            on_left=self._undeclare_sense,
             record_paths=sms_every > 0,
         )
         self._sense_pubs: dict[str, zenoh.Publisher] = {}
+        # the agent id of each hosted agent's act key: parsing the key of every act costs more
+        # than the lookup (a pure memo; an agent's entry goes when it leaves)
+        self._act_agent: dict[str, str] = {}
         self.outbox: Outbox[bytes] = Outbox(PENDING_TRACES)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.stopping = False
@@ -172,10 +175,11 @@ class WorldNode:
         kind = event[0]
         if kind == "act":
             try:
-                agent_id = self.keys.agent_of(event[1], "act")
+                agent_id = self._act_agent.get(event[1]) or self.keys.agent_of(event[1], "act")
                 hosted = self.shards.hosted.get(agent_id)
                 if hosted is None:
                     raise MessageError("unknown-agent", f"act from {agent_id}, not a member")
+                self._act_agent[event[1]] = agent_id
                 act = codec.decode(event[2], "act", robot_ids=hosted.robot_ids)
             except MessageError as err:
                 self.drops.add(err)
@@ -218,6 +222,10 @@ class WorldNode:
         self._sense_pubs[agent_id] = self.session.declare_publisher(
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
+
+    def _undeclare_sense(self, agent_id: str) -> None:
+        self._sense_pubs.pop(agent_id).undeclare()
+        self._act_agent = {k: a for k, a in self._act_agent.items() if a != agent_id}
 
     def _publish_sense(self, agent_id: str, sense: Sense) -> None:
         self._sense_pubs[agent_id].put(codec.encode(sense))
