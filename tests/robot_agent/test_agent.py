@@ -257,8 +257,9 @@ def test_the_batch_hands_ticks_to_every_fitness_that_observes_them():
 
 
 def _lockstep(agents_and_feeds, ticks, steps=30):
-    """Step each (agent, readings of a tick -> readings it is handed) pair through the same
-    world motion; returns every tick's acts as (commands, evaluation, step, done) copies."""
+    """Step each (agent, feed, copy) through the same world motion: the agent is handed
+    feed(readings) and acts with ``copy``; returns every tick's acts, per agent, as
+    (commands, evaluation, step, done) copies."""
     world = World("hard")
     world.add_robots(2)
     out = [[] for _ in agents_and_feeds]
