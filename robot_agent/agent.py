@@ -221,7 +221,10 @@ class AgentBatch:
         ``copy=False``: the Act's arrays are the batch's own, valid until the next call, for a
         caller that is done with the Act by then (encodes it, or copies it into a world's
         arrays). It saves four copies a tick, which cost an agent process of a swarm 25 us:
-        each call there finds caches the other processes flushed."""
+        each call there finds caches the other processes flushed.
+
+        The batch keeps none of the sense's arrays: a caller may reuse them for the next sense
+        (`swarm_protocol.tickwire`)."""
         if sense.robot_ids != self.robot_ids:
             raise ValueError(
                 f"sense for robots {sense.robot_ids}, this batch hosts {self.robot_ids}"
@@ -291,7 +294,10 @@ class AgentBatch:
         g = self.groups[self._group_of[row]]
         r = int(self._row_in_group[row])
         es = self.es[row]
-        end_xy = sense.xy[row] if (sense.xy is not None and self.uses_position[row]) else None
+        # a copy: a fitness may keep it (novelty's archive), the sense's arrays may be reused
+        end_xy = None
+        if sense.xy is not None and self.uses_position[row]:
+            end_xy = sense.xy[row].copy()
         fitness = g.fitness.score(r, end_xy=end_xy)
         fresh = es.fresh_pending
         if not fresh:

@@ -47,6 +47,7 @@ from swarm_protocol.messages import Act, EvalReport, Sense, SmsShare
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
 from swarm_protocol.served import setting, sms_every
+from swarm_protocol.tickwire import ActWriter, SenseReader
 
 log = logging.getLogger("robot_agent")
 LEASE_MS = 1000
@@ -74,6 +75,8 @@ class AgentNode:
         self.unpublished: dict[int, list[EvalReport]] = {}  # checkpointed, not yet published
         self._control: queue.SimpleQueue = queue.SimpleQueue()  # observer, progress, tables
         ids = agent.robot_ids
+        # the per-tick messages, read and written in one compiled call each (tickwire)
+        self._senses, self._acts = SenseReader(ids), ActWriter(ids)
         self.checkpoints = (
             None
             if checkpoint_dir is None
@@ -312,18 +315,19 @@ class AgentNode:
             except zenoh.ZError:
                 return  # the session was closed: we are stopping
             try:
-                sense = codec.decode(sample.payload.to_bytes(), "sense", robot_ids=robots)
+                # its arrays are the reader's, valid until the next read: the turn is done
+                # with them by then
+                sense = self._senses.read(sample.payload.to_bytes())
             except MessageError as err:
                 self.drops.add(err)
                 continue
-            assert isinstance(sense, Sense)
             self._handle_control()
             if (now := time.monotonic()) >= self._resend_at:
                 self._resend_overdue(now)
             if not self._placed(sense):
                 continue
             act, reports = self.agent.act(sense, copy=False)  # encoded at once
-            self._act_pub.put(codec.encode(act))
+            self._act_pub.put(self._acts.write(act))
             if reports:
                 self._checkpoint(reports, sense)
                 self._publish_outbox()

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm_protocol import codec
+from swarm_protocol import codec, tickwire
 from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.drops import Drops
@@ -41,6 +41,7 @@ from swarm_protocol.messages import (
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
 from swarm_protocol.served import sms_every
+from swarm_protocol.tickwire import ActReader, SenseWriter
 from world_server.clock import ActIn, Clock, Joined, Left, Timer
 from world_server.loop import Ended
 from world_server.shards import Shards
@@ -117,6 +118,10 @@ class WorldNode:
             record_paths=sms_every > 0,
         )
         self._sense_pubs: dict[str, zenoh.Publisher] = {}
+        # each hosted agent's per-tick messages, read and written in one compiled call each
+        # (tickwire): its act reader and its sense writer
+        tickwire.load()  # their kernels, before the first tick
+        self._wire: dict[str, tuple[ActReader, SenseWriter]] = {}
         # the agent id of each hosted agent's act key: parsing the key of every act costs more
         # than the lookup (a pure memo; an agent's entry goes when it leaves)
         self._act_agent: dict[str, str] = {}
@@ -180,7 +185,8 @@ class WorldNode:
                 if hosted is None:
                     raise MessageError("unknown-agent", f"act from {agent_id}, not a member")
                 self._act_agent[event[1]] = agent_id
-                act = codec.decode(event[2], "act", robot_ids=hosted.robot_ids)
+                # its arrays are the reader's: the clock takes it into the world's at once
+                act = self._wire[agent_id][0].read(event[2])
             except MessageError as err:
                 self.drops.add(err)
                 return
@@ -222,13 +228,16 @@ class WorldNode:
         self._sense_pubs[agent_id] = self.session.declare_publisher(
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
+        robots = self.shards.hosted[agent_id].robot_ids
+        self._wire[agent_id] = (ActReader(robots), SenseWriter(robots))
 
     def _undeclare_sense(self, agent_id: str) -> None:
         self._sense_pubs.pop(agent_id).undeclare()
+        del self._wire[agent_id]
         self._act_agent = {k: a for k, a in self._act_agent.items() if a != agent_id}
 
     def _publish_sense(self, agent_id: str, sense: Sense) -> None:
-        self._sense_pubs[agent_id].put(codec.encode(sense))
+        self._sense_pubs[agent_id].put(self._wire[agent_id][1].write(sense))
 
     def _ticked(self, tick: int) -> None:
         now = time.perf_counter()

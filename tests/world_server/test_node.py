@@ -23,8 +23,8 @@ class Kept:
     def __init__(self, senses: dict, agent_id: str) -> None:
         self.senses, self.agent_id = senses, agent_id
 
-    def put(self, payload: bytes) -> None:
-        self.senses[self.agent_id] = payload
+    def put(self, payload: bytes | bytearray) -> None:
+        self.senses[self.agent_id] = bytes(payload)  # a copy, as a zenoh put makes
 
     def undeclare(self) -> None:
         self.senses.pop(self.agent_id, None)
@@ -35,7 +35,11 @@ def world_node(router_session):
     node = WorldNode(router_session, KEYS, World("hard"), RunConfig(evaluations=3, steps=20))
     node.senses = {}
 
+    declare_sense = node.shards.on_joined
+
     def declare(agent_id: str) -> None:
+        declare_sense(agent_id)
+        node._sense_pubs.pop(agent_id).undeclare()
         node._sense_pubs[agent_id] = Kept(node.senses, agent_id)
 
     node.shards.on_joined = declare
