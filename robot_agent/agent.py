@@ -31,13 +31,14 @@ from robot_agent.fitness.curiosity import CuriosityConfig
 from robot_agent.fitness.discovery import DiscoveryConfig
 from robot_agent.fitness.displacement import DisplacementConfig
 from robot_agent.fitness.novelty import NoveltyConfig
-from swarm_protocol import codec
+from swarm_protocol import PROTOCOL_VERSION, codec
 from swarm_protocol.compiled import kernel
 from swarm_protocol.messages import Act, EvalReport, Sense, SmsTrace
 from swarm_protocol.robot import RobotConfig
 
 SMS_DIM = N_INPUTS + 2
 _STATE_FORMAT = 1
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,10 @@ class AgentBatch:
         self._readings = np.zeros((self.k, N_INPUTS))
         self._motors = np.zeros((self.k, 2))
         self._sms = np.zeros((self.k, SMS_DIM))
+        # the clustering robots' rows of it: a view where they are contiguous (as they are in
+        # a one-fitness batch), one numpy call less a tick; else picked every tick
+        rows = self._cluster_rows
+        self._clustered_sms = self._sms[rows] if isinstance(rows, slice) else None
         self._commands = np.zeros((self.k, 2))
         self._pending = False
         self._tick_kernel = _tick()
@@ -232,7 +237,8 @@ class AgentBatch:
         reports: list[EvalReport] = []
         if self._pending:
             if self.clusters is not None:
-                self.clusters.observe(self._sms[self._cluster_rows])
+                sms = self._clustered_sms
+                self.clusters.observe(self._sms[self._cluster_rows] if sms is None else sms)
                 if self._recording:
                     self._joined[self.step] = self.clusters.joined
             if self._observers:
@@ -247,24 +253,24 @@ class AgentBatch:
                 reports = self._end_evaluations(sense)
                 self.step = 0
         readings = sense.readings
+        step = self._step_of
         try:  # the kernel refuses anything but a writable C-contiguous float64 (K, 8) array
             self._tick_kernel(
                 self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
-                self._motors, self._sms, self._commands,
+                self._motors, self._sms, self._commands, self.step, step,
             )  # fmt: skip
         except TypeError:  # as the codec's and the world loop's are; a copy of any other
             readings = np.array(readings, dtype=np.float64, order="C")
             self._tick_kernel(
                 self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
-                self._motors, self._sms, self._commands,
+                self._motors, self._sms, self._commands, self.step, step,
             )  # fmt: skip
         self._pending = True
-        step = self._step_of
-        step.fill(self.step)
-        if not copy:
-            return Act(
-                sense.tick, self.robot_ids, self._commands, self.evaluation, step, self.done
-            ), reports  # fmt: skip
+        if not copy:  # the named tuple built without its Python-level __new__ (a frame less)
+            return _new_tuple(Act, (
+                sense.tick, self.robot_ids, self._commands, self.evaluation, step, self.done,
+                None, PROTOCOL_VERSION,
+            )), reports  # fmt: skip
         act = Act(
             sense.tick,
             self.robot_ids,
@@ -402,11 +408,13 @@ class AgentBatch:
 
 
 @kernel("void(f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
-        " f8[:, ::1])")  # fmt: skip
-def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, commands):
+        " f8[:, ::1], i8, i8[::1])")  # fmt: skip
+def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, commands, step,
+          step_of):  # fmt: skip
     """One tick of every robot's brain: the MLP maps its readings to motor outputs (as
     `robot_agent.controller`), the sms vector is the readings followed by the outputs mapped
-    to [0, 1], the commands the outputs times the robot's limits (zero once it is done)."""
+    to [0, 1], the commands the outputs times the robot's limits (zero once it is done), and
+    every robot's step is `step`."""
     n_in = readings.shape[1]
     b1, w2 = n_in * hidden, n_in * hidden + hidden
     b2 = w2 + hidden * 2
@@ -435,3 +443,4 @@ def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, com
         else:
             commands[r, 0] = m0 * scale[0]
             commands[r, 1] = m1 * scale[1]
+        step_of[r] = step

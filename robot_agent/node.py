@@ -321,10 +321,14 @@ class AgentNode:
             except MessageError as err:
                 self.drops.add(err)
                 continue
-            self._handle_control()
+            # each check made inline first: a call costs an agent of a swarm 10-20 us a tick
+            if not self._control.empty():
+                self._handle_control()
             if (now := time.monotonic()) >= self._resend_at:
                 self._resend_overdue(now)
-            if not self._placed(sense):
+            if (
+                sense.incarnation != self._incarnation or self._placing is not None
+            ) and not self._placed(sense):
                 continue
             act, reports = self.agent.act(sense, copy=False)  # encoded at once
             self._act_pub.put(self._acts.write(act))

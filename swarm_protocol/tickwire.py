@@ -39,6 +39,7 @@ from swarm_protocol.compiled import kernel
 from swarm_protocol.messages import Act, Sense
 
 _NATIVE = sys.byteorder == "little"
+_new_tuple = tuple.__new__
 _SENSE, _ACT = 0, 1
 # the fields a reader records for each key: its value's form, then two numbers (an integer's
 # value; or a string's, bin's or array's offset and length)
@@ -278,9 +279,11 @@ class SenseReader(_Reader):
             ok, tick, inc, layout = self._read(
                 payload, _SENSE, self._ids, self._fields, self._floats, self._ints, self._done
             )
-            if ok:
+            if ok:  # the named tuple built without its Python-level __new__ (a frame less)
                 readings, trans, rot, xy, pose = self._views[layout]
-                return Sense(tick, self.robot_ids, readings, trans, rot, xy, inc, pose)
+                return _new_tuple(Sense, (
+                    tick, self.robot_ids, readings, trans, rot, xy, inc, pose, PROTOCOL_VERSION,
+                ))  # fmt: skip
         sense = codec.decode(payload, "sense", robot_ids=self.robot_ids)
         assert isinstance(sense, Sense)
         return sense
@@ -302,9 +305,10 @@ class ActReader(_Reader):
                 payload, _ACT, self._ids, self._fields, self._floats, self._ints, self._done
             )
             if ok:
-                return Act(
-                    tick, self.robot_ids, self._commands, self._evaluation, self._step, self._done
-                )
+                return _new_tuple(Act, (
+                    tick, self.robot_ids, self._commands, self._evaluation, self._step,
+                    self._done, None, PROTOCOL_VERSION,
+                ))  # fmt: skip
         act = codec.decode(payload, "act", robot_ids=self.robot_ids)
         assert isinstance(act, Act)
         return act

@@ -38,6 +38,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 from swarm_protocol.drops import Drops
 from swarm_protocol.errors import MessageError
 from swarm_protocol.messages import Act
@@ -47,6 +49,9 @@ log = logging.getLogger("world_server")
 HOUSEKEEPING_S = 0.02
 PROBE_EVERY_S = 1.0
 SHARED = 0  # the shard of a shared arena
+# whether every robot of an act is done, in one C call (ndarray.all() adds a Python wrapper,
+# on every act)
+_all = np.logical_and.reduce
 
 
 # -- events ------------------------------------------------------------------------------------
@@ -341,7 +346,7 @@ class Clock:
                 return
         out.append(Take(agent_id, act))
         shard.waiting.discard(agent_id)
-        if act.done.all() and not m.finished:
+        if not m.finished and _all(act.done):
             # the agent now only waits for the observer: waiting for its acts would stall
             # every other robot for the act timeout
             m.finished = True
