@@ -361,12 +361,14 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
     from swarm_protocol.node import SessionOptions, open_session
 
     start, out = launched
+    # long enough (4 x 2500 ticks, 10 s or more at the up to 1000 ticks/s two one-robot agents
+    # reach here) that the garbage flows for seconds before the run ends
     proc = start(
         2,
         "--evaluations",
         "4",
         "--steps",
-        "1000",
+        "2500",
         "--fitness",
         "discovery",
         "--inherit",
@@ -465,10 +467,10 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
     from swarm_protocol.node import SessionOptions, open_session
 
     start, out = launched
-    # long enough (6 x 1500 ticks, about 20 s) that the 10 s flood ends well before the run
-    # does: the world's drops reach summary.json through its once-a-second status, so acts
-    # flooded in the run's last second would go uncounted
-    proc = start(2, "--evaluations", "6", "--steps", "1500")
+    # long enough (6 x 3000 ticks, 18 s or more at up to 1000 ticks/s) that the 10 s flood ends
+    # well before the run does: the world's drops reach summary.json through its once-a-second
+    # status, so acts flooded in the run's last second would go uncounted
+    proc = start(2, "--evaluations", "6", "--steps", "3000")
     wait_started(out, 4)
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
