@@ -191,44 +191,35 @@ class Forger:
         self.listener.declare_subscriber(f"{root}/sense", self.senses_received)
         self._last = (0, -1)  # evaluation and step of robot 0's latest real act
         self.monitor.declare_subscriber(f"{root}/act", self._on_act)
-        self._senses = self.monitor.declare_subscriber(
-            f"{root}/sense", zenoh.handlers.RingChannel(4)
-        )
-        self.stopping = False
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        # every sense answered in the subscriber's callback, at once: the forger races
+        # agent-0 as fast as the agent answers, however fast the swarm ticks (a thread that
+        # polled a ring of senses fell behind a fast swarm and forged a third of its ticks)
+        self.monitor.declare_subscriber(f"{root}/sense", self._forge)
 
     def _on_act(self, sample: zenoh.Sample) -> None:
         act = codec.decode(sample.payload.to_bytes(), "act", robot_ids=(0,))
         self._last = (int(act.evaluation[0]), int(act.step[0]))
 
-    def _run(self) -> None:
-        while not self.stopping:
-            sample = self._senses.try_recv()
-            if sample is None:
-                time.sleep(0.0005)
-                continue
-            tick = codec.decode(sample.payload.to_bytes(), "sense", robot_ids=(0,)).tick
-            evaluation, step = self._last
-            step += 1
-            if step == STEPS:
-                evaluation, step = evaluation + 1, 0
-            forged = Act(tick, (0,), np.array([[-1.0, 20.0]]), np.array([evaluation]),
-                         np.array([step]), np.zeros(1, bool))  # fmt: skip
-            payload = codec.encode(forged)
-            for _ in range(3):
-                self.attacker.put(self.key, payload)
-                self.sent += 1
-            sense = Sense(tick + 1, (0,), np.zeros((1, 8)), np.zeros(1), np.zeros(1))
-            self.attacker.put(self.sense_key, codec.encode(sense))
-            report = EvalReport(0, evaluation, tick, 1e9, 0.0, 0.2, "accepted", False, 0, 1)
-            self.attacker.put(self.eval_key, codec.encode(report))
-            self.others_sent += 2
+    def _forge(self, sample: zenoh.Sample) -> None:
+        tick = codec.decode(sample.payload.to_bytes(), "sense", robot_ids=(0,)).tick
+        evaluation, step = self._last
+        step += 1
+        if step == STEPS:
+            evaluation, step = evaluation + 1, 0
+        forged = Act(tick, (0,), np.array([[-1.0, 20.0]]), np.array([evaluation]),
+                     np.array([step]), np.zeros(1, bool))  # fmt: skip
+        payload = codec.encode(forged)
+        for _ in range(3):
+            self.attacker.put(self.key, payload)
+            self.sent += 1
+        sense = Sense(tick + 1, (0,), np.zeros((1, 8)), np.zeros(1), np.zeros(1))
+        self.attacker.put(self.sense_key, codec.encode(sense))
+        report = EvalReport(0, evaluation, tick, 1e9, 0.0, 0.2, "accepted", False, 0, 1)
+        self.attacker.put(self.eval_key, codec.encode(report))
+        self.others_sent += 2
 
     def close(self) -> None:
-        self.stopping = True
-        self.thread.join(timeout=10)
-        for session in (self.attacker, self.listener, self.monitor):
+        for session in (self.monitor, self.attacker, self.listener):  # the callbacks first
             session.close()
 
 
