@@ -52,10 +52,10 @@ def _code(key: str) -> int:
     return len(raw) << 56 | int.from_bytes(raw, "little")
 
 
-# the keys of the two messages (codec.encode), each with its slot in the reader's field table
-_K_KIND, _K_TICK, _K_ROBOTS, _K_INC = _code("k"), _code("tick"), _code("robots"), _code("inc")
-_K_LAYOUT, _K_F, _K_V, _K_I = _code("layout"), _code("f"), _code("v"), _code("i")
-_K_DONE, _K_PLACE = _code("done"), _code("place")
+# the keys of the two messages (codec.encode); a key's slot in the reader's field table is its
+# place here
+_KEYS = tuple(_code(key) for key in ("k", "tick", "robots", "inc", "layout", "f", "v", "i",
+                                      "done", "place"))  # fmt: skip
 _SENSE_KEYS = 0b0001111111  # k tick robots inc layout f v
 _ACT_KEYS = 0b1111100111  # k tick robots f v i done place
 _WORD_SENSE = int.from_bytes(b"sense", "little")
@@ -88,27 +88,11 @@ def _read(buf, kind, ids, fields, floats, ints, done):
         for j in range(ln):
             code |= np.int64(buf[p + 1 + j]) << (8 * j)
         p += 1 + ln
-        if code == _K_KIND:
-            slot = 0
-        elif code == _K_TICK:
-            slot = 1
-        elif code == _K_ROBOTS:
-            slot = 2
-        elif code == _K_INC:
-            slot = 3
-        elif code == _K_LAYOUT:
-            slot = 4
-        elif code == _K_F:
-            slot = 5
-        elif code == _K_V:
-            slot = 6
-        elif code == _K_I:
-            slot = 7
-        elif code == _K_DONE:
-            slot = 8
-        elif code == _K_PLACE:
-            slot = 9
-        else:
+        slot = -1
+        for s in range(len(_KEYS)):
+            if code == _KEYS[s]:
+                slot = s
+        if slot < 0:
             return _NO
         if seen & (1 << slot):
             return _NO
@@ -223,17 +207,12 @@ def _read(buf, kind, ids, fields, floats, ints, done):
         return _NO
     if fields[8, 0] != _BIN or fields[8, 2] != k or done.shape[0] < k:
         return _NO
-    raw = floats.view(np.uint8)
-    at = fields[5, 1]
-    for j in range(16 * k):
-        raw[j] = buf[at + j]
+    for raw, at in ((floats.view(np.uint8), fields[5, 1]), (ints.view(np.uint8), fields[7, 1])):
+        for j in range(16 * k):
+            raw[j] = buf[at + j]
     for j in range(2 * k):
         if not np.isfinite(floats[j]):
             return _NO
-    raw = ints.view(np.uint8)
-    at = fields[7, 1]
-    for j in range(16 * k):
-        raw[j] = buf[at + j]
     for j in range(k, 2 * k):  # a negative step is only for an act that places
         if ints[j] < 0:
             return _NO
@@ -354,21 +333,16 @@ def _write_act(out, at, tick, commands, evaluation, step, done):
     ):  # fmt: skip
         return False
     t = tick
-    for j in range(8):
+    for j in range(8):  # uint 64, big-endian
         out[at[0] + 7 - j] = t & 0xFF
         t >>= 8
-    raw = commands.reshape(-1).view(np.uint8)
-    for j in range(16 * k):
-        out[at[1] + j] = raw[j]
-    raw = evaluation.view(np.uint8)
-    for j in range(8 * k):
-        out[at[2] + j] = raw[j]
-    raw = step.view(np.uint8)
-    for j in range(8 * k):
-        out[at[2] + 8 * k + j] = raw[j]
-    raw = done.view(np.uint8)
-    for j in range(k):
-        out[at[3] + j] = raw[j]
+    parts = (
+        (at[1], commands.reshape(-1).view(np.uint8)), (at[2], evaluation.view(np.uint8)),
+        (at[2] + 8 * k, step.view(np.uint8)), (at[3], done.view(np.uint8)),
+    )  # fmt: skip
+    for p, raw in parts:
+        for j in range(raw.shape[0]):
+            out[p + j] = raw[j]
     return True
 
 
@@ -386,36 +360,20 @@ def _write_sense(out, at, tick, inc, readings, trans, rot, xy, pose):
         or at[2] + 8 * size != out.shape[0]
     ):  # fmt: skip
         return False
-    t = tick
-    for j in range(8):
-        out[at[0] + 7 - j] = t & 0xFF
-        t >>= 8
-    t = inc
-    for j in range(8):
-        out[at[1] + 7 - j] = t & 0xFF
-        t >>= 8
-    p = at[2]
-    raw = readings.reshape(-1).view(np.uint8)
-    for j in range(64 * k):
-        out[p + j] = raw[j]
-    p += 64 * k
-    raw = trans.view(np.uint8)
-    for j in range(8 * k):
-        out[p + j] = raw[j]
-    p += 8 * k
-    raw = rot.view(np.uint8)
-    for j in range(8 * k):
-        out[p + j] = raw[j]
-    p += 8 * k
-    if xy.shape[0]:
-        raw = xy.reshape(-1).view(np.uint8)
-        for j in range(16 * k):
+    for p, value in ((at[0], tick), (at[1], inc)):  # uint 64, big-endian
+        t = value
+        for j in range(8):
+            out[p + 7 - j] = t & 0xFF
+            t >>= 8
+    p = at[2]  # the floats, one part after the other (an absent one is empty)
+    parts = (
+        readings.reshape(-1).view(np.uint8), trans.view(np.uint8), rot.view(np.uint8),
+        xy.reshape(-1).view(np.uint8), pose.reshape(-1).view(np.uint8),
+    )  # fmt: skip
+    for raw in parts:
+        for j in range(raw.shape[0]):
             out[p + j] = raw[j]
-        p += 16 * k
-    if pose.shape[0]:
-        raw = pose.reshape(-1).view(np.uint8)
-        for j in range(24 * k):
-            out[p + j] = raw[j]
+        p += raw.shape[0]
     return True
 
 
