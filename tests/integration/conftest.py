@@ -81,6 +81,27 @@ def rows(out: Path) -> list[dict]:
     return found
 
 
+def stop_with_ctrl_c(proc: subprocess.Popen, timeout_s: float = 120) -> str:
+    """Stop a launched run as a user does (Ctrl-C); returns its stderr. Such a run is left
+    incomplete (exit 1), its files intact for a rerun to resume."""
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=timeout_s)
+    assert proc.returncode == 1 and "run INCOMPLETE" in stderr, stderr[-3000:]
+    return stderr
+
+
+def gapless_histories(out: Path, robots: int, at_least: int) -> dict[int, list[int]]:
+    """Each robot's evaluations in the run directory, checked gapless: 0, 1, ... n - 1, none
+    missing or written twice, and n at least `at_least`."""
+    history: dict[int, list[int]] = {r: [] for r in range(robots)}
+    for r in rows(out):
+        history[int(r["robot_id"])].append(int(r["evaluation"]))
+    for robot, evaluations in history.items():
+        assert len(evaluations) >= at_least, (robot, evaluations)
+        assert sorted(evaluations) == list(range(len(evaluations))), (robot, evaluations)
+    return history
+
+
 def checkpoint(out: Path, robot: int) -> tuple[int, bytes | None]:
     """Robot `robot`'s newest checkpoint in a run directory: (evaluations done, state)."""
     from swarm_protocol.files import Checkpoints

@@ -7,20 +7,24 @@ import time
 
 import pytest
 
-from tests.integration.conftest import children, rows, wait_for
+from tests.integration.conftest import children, gapless_histories, rows, stop_with_ctrl_c, wait_for
 
 pytestmark = pytest.mark.integration
 
 
 def test_agents_killed_every_few_seconds_for_a_minute_all_histories_gapless(launched):
+    """The run is stopped with Ctrl-C after the minute of kills, rather than left to finish a
+    fixed length: one long enough to outlast the minute on a fast machine took minutes more on
+    a slow one. Every robot's history must then be gapless: evaluations 0, 1, ... with none
+    missing or twice, each one complete (a killed agent's lost evaluation redone)."""
     start, out = launched
-    agents, evaluations = 16, 10
+    agents = 16
     proc = start(
         agents,
         "--evaluations",
-        str(evaluations),
+        "100000",
         "--steps",
-        "1500",
+        "500",
         "--max-restarts",
         "100",
         "--startup-timeout",
@@ -40,8 +44,7 @@ def test_agents_killed_every_few_seconds_for_a_minute_all_histories_gapless(laun
             pass  # already finished or being restarted
         time.sleep(3)
     assert proc.poll() is None, "the run should outlast the minute of kills"
-    _, stderr = proc.communicate(timeout=900)
-    assert proc.returncode == 0, stderr[-3000:]
+    wait_for(lambda: len(rows(out)) >= agents * 4, 120, "four evaluations a robot")
+    stderr = stop_with_ctrl_c(proc)
     assert kills >= 10 and stderr.count("exited with -9; restart") >= 10
-    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
-    assert got == [(r, e) for r in range(agents) for e in range(evaluations)]
+    gapless_histories(out, agents, at_least=2)

@@ -21,7 +21,9 @@ from tests.integration.conftest import (
     checkpoint,
     children,
     end_processes,
+    gapless_histories,
     rows,
+    stop_with_ctrl_c,
     swarm_cmd,
     wait_for,
     wait_started,
@@ -361,14 +363,14 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
     from swarm_protocol.node import SessionOptions, open_session
 
     start, out = launched
-    # long enough (4 x 2500 ticks, 10 s or more at the up to 1000 ticks/s two one-robot agents
-    # reach here) that the garbage flows for seconds before the run ends
+    # a run longer than the test (stopped with Ctrl-C once the garbage is done), so that the
+    # garbage flows for seconds however fast the machine
     proc = start(
         2,
         "--evaluations",
-        "4",
+        "100000",
         "--steps",
-        "2500",
+        "500",
         "--fitness",
         "discovery",
         "--inherit",
@@ -432,10 +434,11 @@ def test_garbage_on_every_key_is_dropped_and_counted(launched):
             time.sleep(0.01)
     finally:
         session.close()
-    _, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr[-3000:]
-    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
-    assert got == [(r, e) for r in range(2) for e in range(4)]
+    assert proc.poll() is None, "the run ended before the garbage did"
+    done = len(rows(out))
+    wait_for(lambda: len(rows(out)) >= done + 4, 120, "two evaluations a robot after the garbage")
+    stderr = stop_with_ctrl_c(proc)
+    gapless_histories(out, 2, at_least=2)
     summary = json.loads((out / "summary.json").read_text())
     why = f"{stderr[-2000:]}\nobserver.log:\n{logs['observer'].read_text()[-2000:]}"
     assert sum(summary["drops"]["world"].values()) > 0, why
@@ -467,10 +470,9 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
     from swarm_protocol.node import SessionOptions, open_session
 
     start, out = launched
-    # long enough (6 x 3000 ticks, 18 s or more at up to 1000 ticks/s) that the 10 s flood ends
-    # well before the run does: the world's drops reach summary.json through its once-a-second
-    # status, so acts flooded in the run's last second would go uncounted
-    proc = start(2, "--evaluations", "6", "--steps", "3000")
+    # a run longer than the test, stopped with Ctrl-C two seconds after the flood: the world's
+    # drops reach summary.json through its once-a-second status
+    proc = start(2, "--evaluations", "100000", "--steps", "500")
     wait_started(out, 4)
     info = json.loads((out / "pids.json").read_text())
     keys = Keys(info["run_id"])
@@ -534,21 +536,19 @@ def test_a_flood_of_garbage_at_ten_times_the_message_rate_changes_nothing(launch
             time.sleep(0.001)
         t1 = time.monotonic()
         assert proc.poll() is None, "the run ended before the flood did"
-        wait_for(lambda: statuses[-1][0] > t1, 10, "a status after the flood")
+        wait_for(lambda: statuses[-1][0] > t1 + 2, 15, "two statuses after the flood")
     finally:
         for pub in pubs.values():
             pub.undeclare()
         sub.undeclare()
         session.close()
-    _, stderr = proc.communicate(timeout=600)
-    assert proc.returncode == 0, stderr[-3000:]
+    stop_with_ctrl_c(proc)
     flood_ticks = tick_at(t1) - tick_at(t0)
     assert flood_ticks > 0
     for key, n in sent.items():  # we did flood every key at about 10x its rate
         due = per_tick[key] * flood_ticks if key in per_tick else per_second[key] * (t1 - t0)
         assert n >= 0.8 * 10 * due, (key, n, due)
-    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
-    assert got == [(r, e) for r in range(2) for e in range(6)]
+    gapless_histories(out, 2, at_least=1)
     summary = json.loads((out / "summary.json").read_text())
     acts = sum(n for k, n in sent.items() if k.endswith("/act"))
     assert sum(summary["drops"]["world"].values()) >= 0.9 * acts  # every bad act counted
