@@ -45,6 +45,7 @@ from world_server.arena import load_arena
 EXTRA_TABLES = ("swarm", "meta")
 # once every agent has finished (they wait --observer-wait for the observer's word first),
 # how long the observer still gets to write its last rows before the run ends INCOMPLETE
+# (--observer-grace)
 OBSERVER_GRACE_S = 15.0
 # and, every row written, how long it gets to close its files and its viewer's stream
 OBSERVER_CLOSE_S = 120.0
@@ -145,7 +146,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=120.0,
         help="seconds finished agents wait for the observer to write their last reports; "
-        "an observer still short of rows some seconds later ends the run INCOMPLETE",
+        "an observer still short of rows --observer-grace seconds later ends the run INCOMPLETE",
+    )
+    p.add_argument(
+        "--observer-grace",
+        type=float,
+        default=OBSERVER_GRACE_S,
+        help=f"seconds (default {OBSERVER_GRACE_S:g})",
     )
     p.add_argument(
         "--record-sms-every",
@@ -222,6 +229,8 @@ def resolve(args: argparse.Namespace) -> tuple[ExperimentConfig, dict]:
         raise ConfigError("N and --robots-per-agent must be >= 1")
     if args.own_shard_robots is not None and args.own_shard_robots < 1:
         raise ConfigError(f"--own-shard-robots must be >= 1, got {args.own_shard_robots}")
+    if not args.observer_grace >= 0:
+        raise ConfigError(f"--observer-grace must be >= 0 seconds, got {args.observer_grace}")
     if swarm["fitness"] not in FITNESSES:
         raise ConfigError(f"unknown fitness {swarm['fitness']!r}")
     # what the world must send (novelty needs positions): in the config it serves
@@ -563,7 +572,7 @@ def supervise(
                 # all written, it is closing its files: a viewer it streams to may hold it up)
                 agents_done_at = agents_done_at or time.monotonic()
                 written = bar.done >= robots * evaluations
-                grace = OBSERVER_CLOSE_S if written else OBSERVER_GRACE_S
+                grace = OBSERVER_CLOSE_S if written else args.observer_grace
                 if time.monotonic() - agents_done_at > grace:
                     raise RuntimeError(
                         f"every agent finished, but the observer has reported only "

@@ -41,6 +41,15 @@ def test_a_negative_sms_recording_period_is_refused_naming_the_key(tmp_path, cap
     assert "record_sms_every must be an integer >= 0, got 'often'" in capsys.readouterr().err
 
 
+def test_a_negative_or_nan_observer_grace_is_refused(tmp_path, capsys):
+    for value in ("-1", "nan"):
+        out = tmp_path / f"run{value}"
+        code = main(["swarm", "2", "--observer-grace", value, "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2 and f"--observer-grace must be >= 0 seconds, got {float(value)}" in err
+        assert not out.exists()
+
+
 def test_a_missing_secure_directory_is_refused_saying_how_to_make_one(tmp_path, capsys):
     code = main(["swarm", "2", "--secure", str(tmp_path / "nope"), "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err

@@ -108,7 +108,9 @@ def test_an_observer_that_never_comes_back_ends_the_run_incomplete_not_hung(laun
     """The agents finish and give up waiting for a frozen observer; the launcher then stops
     everything and says the run is INCOMPLETE instead of waiting for ever."""
     start, out = launched
-    proc = start(2, "--evaluations", "3", "--steps", "200", "--observer-wait", "3")
+    proc = start(
+        2, "--evaluations", "3", "--steps", "200", "--observer-wait", "3", "--observer-grace", "3"
+    )
     wait_for(lambda: len(rows(out)) >= 1, 180, "the first evaluation")
     pids = children(out)
     os.kill(pids["observer"], signal.SIGSTOP)
