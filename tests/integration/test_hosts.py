@@ -4,6 +4,7 @@ the world serves, and results that do not depend on the order agents join in."""
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -62,18 +63,26 @@ def _split_run(tmp_path, name, first, second):
 
 
 def test_a_split_shared_run_does_not_depend_on_the_join_order_and_equals_one_host(tmp_path):
-    one_then_zero = _split_run(tmp_path, "order-a", 1, 0)
-    zero_then_one = _split_run(tmp_path, "order-b", 0, 1)
+    def one_host():  # the same config on one host (the all-in-one launcher)
+        out = tmp_path / "one-host"
+        done = subprocess.run(
+            [sys.executable, "-m", "experiments", "swarm", "2", "--out", str(out), *RUN],
+            cwd=ROOT, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr[-2000:]
+        return rows(out)
+
+    # the three runs at once (each on its own port), as they are mostly waiting
+    with ThreadPoolExecutor(3) as pool:
+        runs = [
+            pool.submit(_split_run, tmp_path, "order-a", 1, 0),
+            pool.submit(_split_run, tmp_path, "order-b", 0, 1),
+            pool.submit(one_host),
+        ]
+        one_then_zero, zero_then_one, on_one_host = (r.result() for r in runs)
     assert len(one_then_zero) == 6
     assert one_then_zero == zero_then_one
-    # and the same config on one host (the all-in-one launcher) gives the same rows
-    out = tmp_path / "one-host"
-    done = subprocess.run(
-        [sys.executable, "-m", "experiments", "swarm", "2", "--out", str(out), *RUN],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert rows(out) == one_then_zero
+    assert on_one_host == one_then_zero
 
 
 def test_an_agent_whose_config_differs_from_the_worlds_refuses_naming_the_keys(tmp_path):
