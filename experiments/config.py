@@ -23,7 +23,7 @@ from robot_agent.evolution import EvolutionConfig
 from swarm_protocol.config import RunConfig, build, load_toml, to_dict
 from swarm_protocol.errors import ConfigError
 from swarm_protocol.robot import RobotConfig
-from world_server.world import WorldConfig
+from world_server.config import WorldConfig
 
 
 @dataclass(frozen=True)

@@ -47,9 +47,9 @@ from swarm_protocol.messages import (
 from swarm_protocol.robot import RobotConfig
 from swarm_protocol.served import setting
 from world_server.arena import load_arena
+from world_server.config import WorldConfig
 from world_server.sensors import SensorConfig
 from world_server.trace import FINE_CELL_UNITS, coarsen
-from world_server.world import WorldConfig
 
 log = logging.getLogger("observer")
 

@@ -33,8 +33,6 @@ a robot, they only stop or slide it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import pymunk
@@ -42,39 +40,10 @@ import pymunk.batch as pb
 
 from swarm_protocol.compiled import kernel
 from world_server.arena import Arena
-
-Mode = Literal["isolated", "shared"]
+from world_server.config import Mode, PhysicsConfig
 
 _BINADE = 2.0**20  # every coordinate pymunk sees lies in [2**20, 2**21)
 _MARGIN_UNITS = 64.0
-
-
-@dataclass(frozen=True)
-class PhysicsConfig:
-    """pymunk settings. A robot may overlap a wall by ``collision_slop_units`` at rest, by a few
-    hundredths of a unit for a step when pushed across an acute corner, and by a few tenths
-    when another robot shoves it into a wall (shared arena)."""
-
-    collision_slop_units: float = 0.01
-    solver_iterations: int = 10
-    settle_steps_isolated: int = 2
-    settle_steps_shared: int = 3
-    # "slide": pymunk resolves a contact, a robot pushed into a wall slides along it;
-    # "stop": as in Roborobo, a move that would overlap a wall (or, in a shared arena, another
-    # robot where it stands) is undone and the robot stays where it was (`World.step`)
-    contact: Literal["slide", "stop"] = "slide"
-
-    def __post_init__(self) -> None:
-        if self.contact not in ("slide", "stop"):
-            raise ValueError(f"contact must be 'slide' or 'stop', got {self.contact!r}")
-        if not 0 < self.collision_slop_units < 1:
-            raise ValueError(
-                f"collision_slop_units must be in (0, 1), got {self.collision_slop_units}"
-            )
-        if self.solver_iterations < 1:
-            raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
-        if min(self.settle_steps_isolated, self.settle_steps_shared) < 1:
-            raise ValueError("settle steps must be >= 1")
 
 
 class Physics:

@@ -21,31 +21,19 @@ copies). No zenoh here: `node` is the shell that serves a World over the network
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from swarm_protocol.compiled import kernel
-from swarm_protocol.config import DEFAULT_ARENA
 from swarm_protocol.robot import RobotConfig
 from world_server.arena import Arena, load_arena
-from world_server.physics import Physics, PhysicsConfig
+from world_server.config import Mode, PhysicsConfig, WorldConfig
+from world_server.physics import Physics
 from world_server.sensors import RayLayout, SensorConfig, WallIndex, cast_constants, cast_rays
 
-Mode = Literal["isolated", "shared"]
 _RAD = np.pi / 180.0
 _TWO_PI = 2.0 * np.pi
-
-
-@dataclass(frozen=True)
-class WorldConfig:
-    """``arena`` is a packaged name (medium, hard) or the path of an arena JSON file."""
-
-    arena: str = DEFAULT_ARENA
-    mode: Mode = "isolated"
-    sensors: SensorConfig = field(default_factory=SensorConfig)
-    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
 
 class StepResult(NamedTuple):
