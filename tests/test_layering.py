@@ -114,6 +114,23 @@ def test_every_core_module_imports_without_zenoh():
 
 
 @pytest.mark.processes
+def test_the_observer_and_the_launcher_import_no_physics():
+    """They read the world's settings (`world_server.config`), never its physics: pymunk is
+    blocked, and the observer's node, the composed config and the launcher import; the
+    world itself does not (the block's control)."""
+    code = BLOCKER + "sys.meta_path.insert(0, Block(['pymunk']))\n"
+    for module, ok in (
+        ("observer.node", True), ("experiments.config", True), ("operations.launch", True),
+        ("world_server.world", False),
+    ):  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, "-c", code + f"import {module}\n"],
+            cwd=ROOT, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert (proc.returncode == 0) == ok, (module, proc.stderr[-2000:])
+
+
+@pytest.mark.processes
 def test_the_command_line_starts_without_scipy_or_matplotlib():
     """Every `python -m experiments` command (the launcher of every swarm among them) imports
     the report's modules; scipy.stats and matplotlib are imported where a report needs them,
