@@ -29,6 +29,7 @@ KERNEL_MODULES = (
     "robot_agent.entropy",
     "robot_agent.fitness.displacement",
     "robot_agent.fitness.novelty",
+    "robot_agent.turn",
     "swarm_protocol.tickwire",
 )
 

@@ -234,24 +234,36 @@ class AgentBatch:
             raise ValueError(
                 f"sense for robots {sense.robot_ids}, this batch hosts {self.robot_ids}"
             )
-        reports: list[EvalReport] = []
-        if self._pending:
-            if self.clusters is not None:
-                sms = self._clustered_sms
-                self.clusters.observe(self._sms[self._cluster_rows] if sms is None else sms)
-                if self._recording:
-                    self._joined[self.step] = self.clusters.joined
-            if self._observers:
-                tick = TickView(
-                    self._readings, self._motors, self._sms, sense.translation_units,
-                    sense.rotation_deg,
-                )  # fmt: skip
-                for g in self._observers:
-                    g.fitness.observe(tick.rows(g.index))
-            self.step += 1
-            if self.step == self.config.steps:
-                reports = self._end_evaluations(sense)
-                self.step = 0
+        reports = self._observe(sense) if self._pending else []
+        return self._brain(sense, copy), reports
+
+    def _observe(self, sense: Sense) -> list[EvalReport]:
+        """The last tick completed by `sense`: clustered, observed by the fitnesses that watch
+        ticks, counted; the reports of the evaluations it ended."""
+        if self.clusters is not None:
+            sms = self._clustered_sms
+            self.clusters.observe(self._sms[self._cluster_rows] if sms is None else sms)
+            if self._recording:
+                self._joined[self.step] = self.clusters.joined
+        if self._observers:
+            tick = TickView(
+                self._readings, self._motors, self._sms, sense.translation_units,
+                sense.rotation_deg,
+            )  # fmt: skip
+            for g in self._observers:
+                g.fitness.observe(tick.rows(g.index))
+        self.step += 1
+        return [] if self.step != self.config.steps else self._ended(sense)
+
+    def _ended(self, sense: Sense) -> list[EvalReport]:
+        """The step just counted was an evaluation's last: the evaluations ended (their
+        reports), and step 0 of the next."""
+        reports = self._end_evaluations(sense)
+        self.step = 0
+        return reports
+
+    def _brain(self, sense: Sense, copy: bool) -> Act:
+        """This tick's motor outputs, sms vectors and commands from `sense`'s readings."""
         readings = sense.readings
         step = self._step_of
         try:  # the kernel refuses anything but a writable C-contiguous float64 (K, 8) array
@@ -270,8 +282,8 @@ class AgentBatch:
             return _new_tuple(Act, (
                 sense.tick, self.robot_ids, self._commands, self.evaluation, step, self.done,
                 None, PROTOCOL_VERSION,
-            )), reports  # fmt: skip
-        act = Act(
+            ))  # fmt: skip
+        return Act(
             sense.tick,
             self.robot_ids,
             self._commands.copy(),
@@ -279,7 +291,6 @@ class AgentBatch:
             step.copy(),
             self.done.copy(),
         )
-        return act, reports
 
     # -- evaluations --------------------------------------------------------------------------
     def _start(self, row: int) -> None:

@@ -36,6 +36,7 @@ from robot_agent.evolution import EvolutionConfig
 from robot_agent.fitness import FITNESSES
 from robot_agent.fitness.discovery import DiscoveryFitness
 from robot_agent.sms_table import SmsTable
+from robot_agent.turn import CompiledTurn
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.config import DEFAULT_ARENA, RunConfig, load_toml, sections
@@ -77,6 +78,9 @@ class AgentNode:
         ids = agent.robot_ids
         # the per-tick messages, read and written in one compiled call each (tickwire)
         self._senses, self._acts = SenseReader(ids), ActWriter(ids)
+        # and, where the batch allows (curiosity, discovery), the whole common turn in one
+        # compiled call (robot_agent.turn)
+        self._turn = CompiledTurn(agent, self._senses, self._acts)
         self.checkpoints = (
             None
             if checkpoint_dir is None
@@ -305,6 +309,7 @@ class AgentNode:
     # -- the loop ---------------------------------------------------------------------------------
     def serve(self) -> None:
         robots = self.agent.robot_ids
+        turn = self._turn
         self._token = self.session.liveliness().declare_token(
             self.keys.agent_alive(self.agent_id, robots)
         )
@@ -314,24 +319,32 @@ class AgentNode:
                 sample = self._sense_sub.recv()
             except zenoh.ZError:
                 return  # the session was closed: we are stopping
-            try:
-                # its arrays are the reader's, valid until the next read: the turn is done
-                # with them by then
-                sense = self._senses.read(sample.payload.to_bytes())
-            except MessageError as err:
-                self.drops.add(err)
-                continue
+            payload = sample.payload.to_bytes()
             # each check made inline first: a call costs an agent of a swarm 10-20 us a tick
             if not self._control.empty():
                 self._handle_control()
             if (now := time.monotonic()) >= self._resend_at:
                 self._resend_overdue(now)
-            if (
-                sense.incarnation != self._incarnation or self._placing is not None
-            ) and not self._placed(sense):
-                continue
-            act, reports = self.agent.act(sense, copy=False)  # encoded at once
-            self._act_pub.put(self._acts.write(act))
+            out = sense = None
+            if turn.eligible and self._placing is None and self._incarnation is not None:
+                # the common turn, compiled
+                sense, out, reports = turn.turn(payload, self._incarnation)
+            if out is None:
+                if sense is None:
+                    try:
+                        # its arrays are the reader's, valid until the next read: the turn is
+                        # done with them by then
+                        sense = self._senses.read(payload)
+                    except MessageError as err:
+                        self.drops.add(err)
+                        continue
+                if (
+                    sense.incarnation != self._incarnation or self._placing is not None
+                ) and not self._placed(sense):
+                    continue
+                act, reports = self.agent.act(sense, copy=False)  # encoded at once
+                out = self._acts.write(act)
+            self._act_pub.put(out)
             if reports:
                 self._checkpoint(reports, sense)
                 self._publish_outbox()

@@ -30,7 +30,9 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib.abc
+import inspect
 import logging
+import os
 import sys
 from collections.abc import Callable, Iterator
 
@@ -45,14 +47,25 @@ def registered() -> tuple[Callable[[], Callable], ...]:
 
 
 def kernel(
-    signature: str, *, intrinsics: tuple[str, ...] = ()
+    signature: str,
+    *,
+    intrinsics: tuple[str, ...] = (),
+    calls: dict[str, Callable[[], Callable]] | None = None,
 ) -> Callable[[Callable], Callable[[], Callable]]:
     """``fn`` -> a function that returns ``fn`` compiled for `signature` (once per process).
 
     `intrinsics`: names of `swarm_protocol.native` that ``fn`` calls (C functions by address),
     put into its module's namespace (where placeholders stand) when it is compiled: that module
-    imports numba, so it is imported only then. Such a kernel has no plain-Python form
-    (``compiled.python`` cannot run).
+    imports numba, so it is imported only then. `calls`: name -> the factory of another
+    compiled function (a kernel, or any function returning a numba dispatcher) that ``fn``
+    calls under that name, put into its namespace the same way; numba compiles the callee's
+    code into ``fn``'s. Such a kernel has no plain-Python form (``compiled.python`` cannot run).
+
+    numba's disk cache knows only the file of the function it caches: a change to a callee in
+    another file would leave ``fn``'s cached code calling the old one (numba's documentation,
+    "Cache invalidation fails to recognize changes in functions defined in a different file";
+    numba issue 1833). A kernel with `calls` therefore adds its callees' source files (their
+    modification time and size) to the stamp its cache entry is checked against.
     """
 
     def wrap(fn: Callable) -> Callable[[], Callable]:
@@ -65,9 +78,13 @@ def kernel(
                     from swarm_protocol import native
 
                     fn.__globals__.update({name: getattr(native, name) for name in intrinsics})
+                if calls:
+                    fn.__globals__.update({name: make() for name, make in calls.items()})
 
                 options = {"error_model": "numpy"}  # x / 0 is inf or NaN, as in numpy
                 try:
+                    if calls:
+                        return _compile_stamped(numba, fn, signature, calls.values(), options)
                     return numba.njit(signature, cache=True, **options)(fn)
                 except RuntimeError as err:  # numba: "cannot cache ...: no locator available"
                     log.warning("compiling %s without a disk cache: %s", fn.__qualname__, err)
@@ -78,6 +95,26 @@ def kernel(
         return compiled
 
     return wrap
+
+
+def _compile_stamped(numba, fn: Callable, signature: str, callees, options: dict) -> Callable:
+    """``numba.njit(signature, cache=True)(fn)``, its cache entry stamped with its callees'
+    source files as well as its own (`kernel`)."""
+    stamps = []
+    for make in callees:
+        source = inspect.getsourcefile(inspect.unwrap(getattr(make, "python", make)))
+        st = os.stat(source)
+        stamps.append((source, st.st_mtime, st.st_size))
+    dispatcher = numba.njit(cache=True, **options)(fn)  # lazy: nothing loaded or compiled yet
+    try:
+        index = dispatcher._cache._cache_file  # numba's IndexDataCacheFile (numba 0.6x)
+        index._source_stamp = (index._source_stamp, tuple(stamps))
+    except AttributeError:  # another numba's internals: no cache rather than a stale one
+        log.warning("compiling %s without a disk cache: cannot stamp it", fn.__qualname__)
+        return numba.njit(signature, **options)(fn)
+    dispatcher.compile(signature)
+    dispatcher.disable_compile()  # as numba.njit(signature) does: other types are an error
+    return dispatcher
 
 
 class _NoScipy(importlib.abc.MetaPathFinder):

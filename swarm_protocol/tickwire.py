@@ -258,14 +258,21 @@ class SenseReader(_Reader):
             ok, tick, inc, layout = self._read(
                 payload, _SENSE, self._ids, self._fields, self._floats, self._ints, self._done
             )
-            if ok:  # the named tuple built without its Python-level __new__ (a frame less)
-                readings, trans, rot, xy, pose = self._views[layout]
-                return _new_tuple(Sense, (
-                    tick, self.robot_ids, readings, trans, rot, xy, inc, pose, PROTOCOL_VERSION,
-                ))  # fmt: skip
+            if ok:
+                return self.sense_of(tick, inc, layout)
         sense = codec.decode(payload, "sense", robot_ids=self.robot_ids)
         assert isinstance(sense, Sense)
         return sense
+
+    def sense_of(self, tick: int, incarnation: int, layout: int) -> Sense:
+        """The sense the kernel last read into this reader's arrays (it returned `tick`,
+        `incarnation` and `layout`), for code that calls the kernel itself
+        (`robot_agent.turn`)."""
+        readings, trans, rot, xy, pose = self._views[layout]
+        # the named tuple built without its Python-level __new__ (a frame less)
+        return _new_tuple(Sense, (
+            tick, self.robot_ids, readings, trans, rot, xy, incarnation, pose, PROTOCOL_VERSION,
+        ))  # fmt: skip
 
 
 class ActReader(_Reader):

@@ -86,3 +86,55 @@ def test_a_process_that_loads_kernels_does_not_load_scipy_until_it_asks_for_it()
         check=True,
     )  # fmt: skip
     assert out.stdout.split() == ["False", "5.0"]
+
+
+CALLEE = (
+    "from swarm_protocol.compiled import kernel\n\n\n"
+    "@kernel('i8(i8)')\n"
+    "def f(x):\n"
+    "    return x + {}\n"
+)
+CALLERS = (
+    "import numba\n"
+    "from swarm_protocol.compiled import kernel\n"
+    "from stamped import callee\n"
+    "f = None\n\n\n"
+    "@kernel('i8(i8)', calls={'f': callee.f})\n"
+    "def g(x):\n"
+    "    return f(x) * 10\n\n\n"
+    "plain_f = numba.njit(cache=True)(callee.f.python)\n\n\n"
+    "@numba.njit(cache=True)\n"
+    "def plain_g(x):\n"
+    "    return plain_f(x) * 10\n"
+)
+
+
+@pytest.mark.processes
+def test_a_kernel_that_calls_another_is_recompiled_when_the_callees_file_changes(tmp_path):
+    """numba's cache checks only the file of the function it caches (the control, `plain_g`,
+    keeps the old callee); `kernel(calls=...)` stamps its entry with its callees' files."""
+    pkg = tmp_path / "stamped"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "callers.py").write_text(CALLERS)
+    callee = pkg / "callee.py"
+    env = {
+        **os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"),
+        "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)]),
+    }  # fmt: skip
+    run = "from stamped import callers\nprint(callers.g()(1), callers.plain_g(1))\n"
+
+    def results() -> list[int]:
+        out = subprocess.run(
+            [sys.executable, "-c", run], env=env, cwd=tmp_path, capture_output=True, text=True,
+            timeout=300, check=True,
+        )  # fmt: skip
+        return [int(x) for x in out.stdout.split()]
+
+    callee.write_text(CALLEE.format(1))
+    assert results() == [20, 20]
+    assert results() == [20, 20]  # from the cache
+    callee.write_text(CALLEE.format(2))  # the same size: only its modification time tells
+    st = callee.stat()
+    os.utime(callee, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert results() == [30, 20]  # the kernel sees the change; numba's own cache does not

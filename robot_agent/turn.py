@@ -1,0 +1,163 @@
+"""A swarm agent's common turn in one compiled call: the sense read, the last tick clustered,
+the brain's tick and the act written (issue 14).
+
+In a swarm each agent process finds its caches flushed by the others, and a call costs about
+what its *number* of calls costs (docs/results/benchmarks.md, "a swarm agent's turn with cold
+caches"). The turn of `AgentNode.serve` made three compiled calls (`SenseReader.read`,
+`AgentBatch.act`, `ActWriter.write`) and some twenty Python ones around them. `_turn` calls
+the same four compiled functions (`tickwire._read`, the clusterer's `_assign`, the agent's
+`_tick`, `tickwire._write_act`) from one kernel, so the numbers are theirs, bit for bit; Python
+runs only where the turn leaves the common case:
+
+- a payload the reader declines (the codec's path reads it, or refuses it);
+- a sense of another incarnation (the node's placement logic decides);
+- an evaluation's last step (its end is Python's: reports, the ES, the fitness).
+
+It serves batches whose every robot clusters online (curiosity, discovery) and whose fitnesses
+watch no tick (`CompiledTurn.eligible`); any other batch takes the Python path, which computes
+the same thing.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from robot_agent import agent as _agent
+from robot_agent import clustering
+from robot_agent.agent import AgentBatch
+from swarm_protocol import PROTOCOL_VERSION, tickwire
+from swarm_protocol.compiled import kernel
+from swarm_protocol.messages import Act, EvalReport, Sense
+from swarm_protocol.tickwire import ActWriter, SenseReader
+
+log = logging.getLogger(__name__)
+
+# what `_turn` did: nothing but decline; read a sense only; read it and cluster the last tick,
+# which was an evaluation's last; all but write the act; everything
+DECLINED, READ, ENDED, ACTED, WRITTEN = 0, 1, 2, 3, 4
+
+_NOTHING_RECORDED = np.zeros((0, 0), dtype=np.uint16)
+# the compiled callees, which `kernel` puts here when `_turn` is compiled
+read = assign = brain = write = None
+
+
+@kernel(
+    "UniTuple(i8, 6)(Bytes(uint8, 1, 'C', readonly=True), i8[::1], i8[:, ::1], f8[::1],"
+    " i8[::1], b1[::1], i8, b1, i8, i8, f8[:, :, ::1], f4[:, :, ::1], i8[:, ::1], i8[::1],"
+    " i8[::1], f8[::1], f8[::1], i8, f4[::1], i8[::1], f8[:, ::1], i8, f8[::1], b1[::1],"
+    " f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8[::1], u1[::1], i8[::1], i8[::1],"
+    " b1, u2[:, ::1])",
+    calls={
+        "read": tickwire._read, "assign": clustering._compiled_search, "brain": _agent._tick,
+        "write": tickwire._write_act,
+    },
+)  # fmt: skip
+def _turn(
+    buf, ids, fields, floats, ints, flags, incarnation, pending, steps, step,
+    centroids, filt, counts, n, overflow, cluster_scale, epsilon, max_clusters, acc, joined,
+    genomes, hidden, scale, done, readings_out, motors, sms, commands, step_of,
+    out, at, evaluation, recording, recorded,
+):  # fmt: skip
+    """One turn (module docstring): returns (what it did, tick, incarnation, layout, the
+    clusterer's largest table, the step)."""
+    ok, tick, inc, layout = read(buf, 0, ids, fields, floats, ints, flags)
+    if not ok:
+        return (DECLINED, 0, 0, 0, 0, step)
+    if inc != incarnation:
+        return (READ, tick, inc, layout, 0, step)
+    largest = 0
+    if pending:  # the last tick, completed by this sense
+        largest = assign(
+            sms,
+            centroids,
+            filt,
+            counts,
+            n,
+            overflow,
+            cluster_scale,
+            epsilon,
+            max_clusters,
+            acc,
+            joined,
+        )
+        if recording:  # the clusters the steps of a recorded evaluation joined
+            for j in range(joined.shape[0]):
+                recorded[step, j] = joined[j]
+        step += 1
+        if step == steps:
+            return (ENDED, tick, inc, layout, largest, step)
+    k = ids.shape[0]
+    brain(
+        genomes, floats[: 8 * k].reshape((k, 8)), hidden, scale, done, readings_out, motors,
+        sms, commands, step, step_of,
+    )  # fmt: skip
+    if not write(out, at, tick, commands, evaluation, step_of, done):
+        return (ACTED, tick, inc, layout, largest, step)
+    return (WRITTEN, tick, inc, layout, largest, step)
+
+
+class CompiledTurn:
+    """`agent`'s turns through `_turn`, reading with `reader` and writing with `writer` (for
+    the agent's robots)."""
+
+    def __init__(self, agent: AgentBatch, reader: SenseReader, writer: ActWriter) -> None:
+        if not reader.robot_ids == writer.robot_ids == agent.robot_ids:
+            raise ValueError("the reader, the writer and the agent must have the same robots")
+        self.agent, self.reader, self.writer = agent, reader, writer
+        self.eligible = (
+            tickwire._NATIVE and agent.clusters is not None and not agent._observers
+            and agent._cluster_rows == slice(0, agent.k)
+        )  # fmt: skip
+        self._kernel = _turn() if self.eligible else None  # loaded now, not mid-run
+
+    def turn(
+        self, payload: bytes, incarnation: int
+    ) -> tuple[Sense | None, bytes | bytearray | None, list[EvalReport]]:
+        """The turn for the sense in `payload`, if it is of `incarnation`: (the sense if one
+        was read and the caller may need it, the act's payload, the reports of evaluations
+        that ended). Without a payload the caller takes its Python path: from the sense given
+        (of another incarnation), or from `payload` itself (declined, or an ineligible turn).
+        """
+        a = self.agent
+        if self._kernel is None or type(payload) is not bytes:
+            return None, None, []
+        r, w, c = self.reader, self.writer, a.clusters
+        try:
+            status, tick, inc, layout, largest, step = self._kernel(
+                payload, r._ids, r._fields, r._floats, r._ints, r._done, incarnation,
+                a._pending, a.config.steps, a.step, c.centroids, c._filter, c.counts, c.n,
+                c.overflow, c._scale, c.epsilon, c.max_clusters, c._acc, c.joined, a.genomes,
+                a._hidden, a._scale, a.done, a._readings, a._motors, a._sms, a._commands,
+                a._step_of, w._out, w._at, a.evaluation, a._recording,
+                a._joined if a._recording else _NOTHING_RECORDED,
+            )  # fmt: skip
+        except TypeError as err:  # an array of another type or layout: refused before any work
+            log.warning("the compiled turn refused the batch's arrays (%s): Python from now", err)
+            self._kernel = None
+            return None, None, []
+        if status == WRITTEN:
+            a.step, a._pending = step, True
+            if largest >= c.centroids.shape[1]:  # as `EpsilonMeans.observe`: room for a new one
+                c._ensure(largest + 1)
+            return None, w._buf, []
+        if status == DECLINED:
+            return None, None, []
+        sense = r.sense_of(tick, inc, layout)
+        if status == READ:
+            return sense, None, []
+        if largest >= c.centroids.shape[1]:
+            c._ensure(largest + 1)
+        a.step = step
+        if status == ENDED:
+            reports = a._ended(sense)
+            return sense, w.write(a._brain(sense, False)), reports
+        a._pending = True  # ACTED: written by the codec
+        act = _new_act(tick, a)
+        return sense, w.write(act), []
+
+
+def _new_act(tick: int, a: AgentBatch) -> Act:
+    return Act(tick, a.robot_ids, a._commands, a.evaluation, a._step_of, a.done, None,
+               PROTOCOL_VERSION)  # fmt: skip
