@@ -15,9 +15,16 @@ target is set up, and the probe imports scipy.linalg: 0.5 s and 8.5 MB of privat
 every process that steps robots, 1 GB in a swarm of 128 one-robot agents (measured from
 /proc/PID/smaps_rollup, Pss_Anon, after the first kernel loaded: 64.1 MB with the probe, 55.6
 without). The first kernel of a process therefore loads with scipy hidden from numba
-(`_scipy_hidden`), so numba finds no BLAS. The kernels need none: BLAS sums in whatever order
-its SIMD code likes, which the numerics below rule out. The process can import scipy itself
-afterwards, as the report does.
+(`_hidden_from_numba`), so numba finds no BLAS. The kernels need none: BLAS sums in whatever
+order its SIMD code likes, which the numerics below rule out. The process can import scipy
+itself afterwards, as the report does. cffi is hidden the same way: numba's cffi support builds
+a ``cffi.FFI`` at its import, which imports pycparser, 2.2 MB of private memory in a process
+that has no other use for cffi (an agent: measured as above). The kernels call C through
+llvmlite intrinsics (`swarm_protocol.native`), never through cffi; a process that imports cffi
+itself before numba (the world, through pymunk) keeps numba's cffi support. And yaml, which
+numba imports to read a ``.numba_config.yaml`` in the working directory: 0.8 MB. Such a file
+is then ignored, with numba's warning that yaml is missing; numba's ``NUMBA_*`` environment
+variables set the same options.
 
 Numerics: numba's default (no ``fastmath``) lets LLVM neither reorder floating-point sums nor
 fuse a multiply and an add, so every loop sums in the order it is written, whatever the
@@ -71,7 +78,7 @@ def kernel(
     def wrap(fn: Callable) -> Callable[[], Callable]:
         @functools.cache
         def compiled() -> Callable:
-            with _scipy_hidden():
+            with _hidden_from_numba():
                 import numba
 
                 if intrinsics:
@@ -117,19 +124,23 @@ def _compile_stamped(numba, fn: Callable, signature: str, callees, options: dict
     return dispatcher
 
 
-class _NoScipy(importlib.abc.MetaPathFinder):
-    """An import of scipy, or of a part of it not imported yet, fails as if it were absent."""
+_HIDDEN = ("scipy", "cffi", "yaml")  # from numba while it sets up (module docstring: Memory)
+
+
+class _Hidden(importlib.abc.MetaPathFinder):
+    """An import of a `_HIDDEN` package, or of a part of it not imported yet, fails as if it
+    were absent."""
 
     def find_spec(self, name, path=None, target=None):
-        if name == "scipy" or name.startswith("scipy."):
+        if name.split(".")[0] in _HIDDEN:
             raise ModuleNotFoundError(f"{name} is hidden while numba sets up", name=name)
         return None
 
 
 @contextlib.contextmanager
-def _scipy_hidden() -> Iterator[None]:
+def _hidden_from_numba() -> Iterator[None]:
     """While numba is imported and its first kernel is loaded (module docstring: Memory)."""
-    finder = _NoScipy()
+    finder = _Hidden()
     sys.meta_path.insert(0, finder)
     try:
         yield

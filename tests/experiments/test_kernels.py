@@ -71,21 +71,22 @@ def test_compiling_once_leaves_nothing_for_a_later_process_to_compile(tmp_path):
 
 HIDDEN = (
     "import sys\n"
-    "from robot_agent.controller import _forward\n"
-    "_forward()\n"
-    "loaded = 'scipy' in sys.modules\n"
-    "import scipy.linalg\n"  # the process itself may still use scipy
-    "print(loaded, scipy.linalg.norm([3.0, 4.0]))\n"
+    "from robot_agent.turn import _turn\n"
+    "_turn()\n"  # an agent's kernels, the one that calls four others among them
+    "loaded = [m in sys.modules for m in ('scipy', 'cffi', 'pycparser', 'yaml')]\n"
+    "import scipy.linalg\n"  # the process itself may still use scipy, and cffi
+    "import cffi\n"
+    "print(*loaded, scipy.linalg.norm([3.0, 4.0]), cffi.FFI().sizeof('int'))\n"
 )
 
 
 @pytest.mark.processes
-def test_a_process_that_loads_kernels_does_not_load_scipy_until_it_asks_for_it():
+def test_a_process_that_loads_kernels_loads_no_scipy_cffi_or_yaml_until_it_asks_for_them():
     out = subprocess.run(
         [sys.executable, "-c", HIDDEN], cwd=ROOT, capture_output=True, text=True, timeout=600,
         check=True,
     )  # fmt: skip
-    assert out.stdout.split() == ["False", "5.0"]
+    assert out.stdout.split() == ["False", "False", "False", "False", "5.0", "4"]
 
 
 CALLEE = (
