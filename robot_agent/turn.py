@@ -27,9 +27,9 @@ import numpy as np
 from robot_agent import agent as _agent
 from robot_agent import clustering
 from robot_agent.agent import AgentBatch
-from swarm_protocol import PROTOCOL_VERSION, tickwire
+from swarm_protocol import tickwire
 from swarm_protocol.compiled import kernel
-from swarm_protocol.messages import Act, EvalReport, Sense
+from swarm_protocol.messages import EvalReport, Sense
 from swarm_protocol.tickwire import ActWriter, SenseReader
 
 log = logging.getLogger(__name__)
@@ -70,18 +70,9 @@ def _turn(
     largest = 0
     if pending:  # the last tick, completed by this sense
         largest = assign(
-            sms,
-            centroids,
-            filt,
-            counts,
-            n,
-            overflow,
-            cluster_scale,
-            epsilon,
-            max_clusters,
-            acc,
+            sms, centroids, filt, counts, n, overflow, cluster_scale, epsilon, max_clusters, acc,
             joined,
-        )
+        )  # fmt: skip
         if recording:  # the clusters the steps of a recorded evaluation joined
             for j in range(joined.shape[0]):
                 recorded[step, j] = joined[j]
@@ -137,27 +128,19 @@ class CompiledTurn:
             log.warning("the compiled turn refused the batch's arrays (%s): Python from now", err)
             self._kernel = None
             return None, None, []
+        a.step = step  # unchanged by a turn that only read or declined
+        if largest >= c.centroids.shape[1]:  # as `EpsilonMeans.observe`: room for a new one
+            c._ensure(largest + 1)
         if status == WRITTEN:
-            a.step, a._pending = step, True
-            if largest >= c.centroids.shape[1]:  # as `EpsilonMeans.observe`: room for a new one
-                c._ensure(largest + 1)
+            a._pending = True
             return None, w._buf, []
         if status == DECLINED:
             return None, None, []
         sense = r.sense_of(tick, inc, layout)
         if status == READ:
             return sense, None, []
-        if largest >= c.centroids.shape[1]:
-            c._ensure(largest + 1)
-        a.step = step
-        if status == ENDED:
-            reports = a._ended(sense)
-            return sense, w.write(a._brain(sense, False)), reports
-        a._pending = True  # ACTED: written by the codec
-        act = _new_act(tick, a)
-        return sense, w.write(act), []
-
-
-def _new_act(tick: int, a: AgentBatch) -> Act:
-    return Act(tick, a.robot_ids, a._commands, a.evaluation, a._step_of, a.done, None,
-               PROTOCOL_VERSION)  # fmt: skip
+        reports = a._ended(sense) if status == ENDED else []
+        # after an evaluation's end the brain's tick is Python's; if the template could not
+        # take the act (ACTED), the same tick again (its outputs are a function of the
+        # genomes and readings), written by the codec
+        return sense, w.write(a._brain(sense, False)), reports

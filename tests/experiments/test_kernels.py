@@ -50,16 +50,21 @@ COUNT = (
 )
 
 
+def _printed_ints(code: str, env: dict, cwd: Path) -> list[int]:
+    """The integers `code` prints, run in a process of its own."""
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True, text=True,
+        timeout=600, check=True,
+    )  # fmt: skip
+    return [int(x) for x in out.stdout.split()]
+
+
 @pytest.mark.processes
 def test_compiling_once_leaves_nothing_for_a_later_process_to_compile(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
 
     def compiles() -> list[int]:
-        out = subprocess.run(
-            [sys.executable, "-c", COUNT], env=env, cwd=ROOT, capture_output=True, text=True,
-            timeout=600, check=True,
-        )  # fmt: skip
-        return [int(x) for x in out.stdout.split()]
+        return _printed_ints(COUNT, env, ROOT)
 
     first, kernels = compiles()  # an empty cache: everything is compiled
     assert kernels == _defined()[1] and first >= kernels
@@ -126,11 +131,7 @@ def test_a_kernel_that_calls_another_is_recompiled_when_the_callees_file_changes
     run = "from stamped import callers\nprint(callers.g()(1), callers.plain_g(1))\n"
 
     def results() -> list[int]:
-        out = subprocess.run(
-            [sys.executable, "-c", run], env=env, cwd=tmp_path, capture_output=True, text=True,
-            timeout=300, check=True,
-        )  # fmt: skip
-        return [int(x) for x in out.stdout.split()]
+        return _printed_ints(run, env, tmp_path)
 
     callee.write_text(CALLEE.format(1))
     assert results() == [20, 20]

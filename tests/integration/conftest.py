@@ -90,8 +90,8 @@ def stop_with_ctrl_c(proc: subprocess.Popen, timeout_s: float = 120) -> str:
     return stderr
 
 
-def gapless_histories(out: Path, robots: int, at_least: int) -> dict[int, list[int]]:
-    """Each robot's evaluations in the run directory, checked gapless: 0, 1, ... n - 1, none
+def gapless_histories(out: Path, robots: int, at_least: int) -> None:
+    """Check each robot's evaluations in the run directory gapless: 0, 1, ... n - 1, none
     missing or written twice, and n at least `at_least`."""
     history: dict[int, list[int]] = {r: [] for r in range(robots)}
     for r in rows(out):
@@ -99,7 +99,6 @@ def gapless_histories(out: Path, robots: int, at_least: int) -> dict[int, list[i
     for robot, evaluations in history.items():
         assert len(evaluations) >= at_least, (robot, evaluations)
         assert sorted(evaluations) == list(range(len(evaluations))), (robot, evaluations)
-    return history
 
 
 def checkpoint(out: Path, robot: int) -> tuple[int, bytes | None]:
