@@ -151,6 +151,7 @@ class WorldNode:
         self._tick_s: list[float] = []
         self._tick_started = time.perf_counter()
         self._status_time = now
+        self._started_said = False  # the status that the clock has started has gone out
 
     # -- callbacks only enqueue -----------------------------------------------------------------
     def _on_act(self, sample: zenoh.Sample) -> None:
@@ -175,6 +176,11 @@ class WorldNode:
             except queue.Empty:
                 continue
             self._handle(event, time.monotonic())
+            if not self._started_said and self.clock.started:
+                # at once, not within the second: a short run may end before its first
+                # status, and the launcher would never see that every robot joined
+                self._started_said = True
+                self._publish_status(time.monotonic())
 
     def _handle(self, event: tuple, now: float) -> None:
         kind = event[0]
