@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from operations.processes import Child, free_port, stop_all, wait_ready
+from operations.processes import Child, Spawner, free_port, stop_all, wait_ready
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.keys import Keys
@@ -77,7 +77,8 @@ def _start(
     tmpd: Path, endpoint: str, agents: int, per_agent: int, *, null: bool, observer: bool = False
 ) -> list[Child]:
     """A world, an `observer` if asked (second in the list), and `agents` agent processes of
-    `per_agent` robots (null ones: no compute)."""
+    `per_agent` robots (null ones: no compute). Real agents are forked by a spawner, as the
+    launcher starts them (its process comes last in the list, named "spawner")."""
     cfg = tmpd / "config.toml"
     cfg.write_text(_CONFIG)
     if null:
@@ -98,6 +99,7 @@ def _start(
             "30",
         ]
     procs = [_spawn(world_args, tmpd / "world.log")]
+    spawner, forker = None, []
     try:
         wait_ready(procs[0], "READY", 60)
         if observer:
@@ -137,11 +139,21 @@ def _start(
                     "--connect",
                     endpoint,
                 ]
-            procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
+            if null:
+                procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
+                continue
+            if spawner is None:
+                spawner = Spawner(tmpd / "spawner.log")
+                forker = [spawner.child]
+                spawner.start()
+            agent = Child(f"agent-{i}", [sys.executable, *args], tmpd / f"agent-{i}.log")
+            agent.spawner = spawner
+            agent.start()
+            procs.append(agent)
     except BaseException:
-        stop_all(procs[::-1], grace_s=15)
+        stop_all(procs[::-1] + forker, grace_s=15)
         raise
-    return procs
+    return procs + forker
 
 
 def bench_point(agents: int, per_agent: int, *, null: bool, seconds: float = 8.0) -> float:
@@ -211,13 +223,16 @@ def _pss_uss_mb(pid: int) -> tuple[float, float]:
 
 
 def _memory(procs: list) -> dict:
-    """PSS and USS of the world, the observer and the agents (mean), and the total PSS."""
+    """PSS and USS of the world, the observer, the agents (mean) and the spawner that forked
+    them, and the total PSS of them all."""
     mem = [_pss_uss_mb(p.proc.pid) for p in procs]
-    agents = np.array(mem[2:])
+    agents = np.array([m for m, p in zip(mem, procs, strict=True) if p.name.startswith("agent")])
+    spawner = [m[0] for m, p in zip(mem, procs, strict=True) if p.name == "spawner"]
     return {
         "pss_total_mb": round(sum(m[0] for m in mem)),
         "pss_world_mb": round(mem[0][0]),
         "pss_observer_mb": round(mem[1][0]),
+        "pss_spawner_mb": round(spawner[0]) if spawner else 0,
         "pss_agent_mb_mean": round(float(agents[:, 0].mean())),
         "uss_agent_mb_mean": round(float(agents[:, 1].mean())),
         "uss_world_mb": round(mem[0][1]),
@@ -241,7 +256,8 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
 
     The observer runs too, as in a real run: without it the world and the agents would keep
     every trace and report for it (bounded, by design), and their memory would grow with that
-    store instead of showing a leak.
+    store instead of showing a leak. The agents are forked by a spawner, as the launcher
+    starts them; its own memory is in the total (`_memory`).
     """
     if quick:
         agents, minutes = 8, 0.5
@@ -300,11 +316,13 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                 "robot_steps_per_s": round((last.tick - tick0) / elapsed * agents),
                 "rss_world_mb": f"{rss0[0]:.0f}->{rss1[0]:.0f}",
                 "rss_observer_mb": f"{rss0[1]:.0f}->{rss1[1]:.0f}",
-                "rss_agent_mb_mean": f"{np.mean(rss0[2:]):.0f}->{np.mean(rss1[2:]):.0f}",
+                "rss_agent_mb_mean": f"{np.mean(rss0[2 : 2 + agents]):.0f}->"
+                f"{np.mean(rss1[2 : 2 + agents]):.0f}",
                 "rss_growth_max_pct": round(max(growth), 2),
                 **{f"{k}_start": v for k, v in mem0.items()},
                 **{f"{k}_end": v for k, v in mem1.items()},
                 "drops": sum(last.drops.values()),
+                "drops_by_kind": dict(sorted(last.drops.items())),
                 "tick_ms_p50": round(float(np.median(p50s)), 2),
                 "tick_ms_p99": round(float(np.max(p99s)), 2),
             }

@@ -3,11 +3,13 @@
 What ``deploy/launch_swarm.sh N`` runs after building ``.venv``. It writes the run directory
 (``config.toml`` with everything needed to rerun it), starts the world server (the Zenoh
 router, on a free loopback port unless ``--listen`` says otherwise), the observer and N
-agent processes of K robots each (``--robots-per-agent``), waits until every robot has
-joined, and then supervises: an agent that crashes is started again and resumes from its
-checkpoint (``--restart on-failure``, the default). The run ends when every robot has completed
-its evaluations, or on Ctrl-C; then every child process this launcher started, and only
-those, is stopped by pid. The exit status says whether the run completed.
+agent processes of K robots each (``--robots-per-agent``; forked by a spawner that has
+loaded the agent's code and kernels once, so that they share that memory, unless
+``--agent-start exec``: `robot_agent.spawner`), waits until every robot has joined, and
+then supervises: an agent that crashes is started again and resumes from its checkpoint
+(``--restart on-failure``, the default). The run ends when every robot has completed its
+evaluations, or on Ctrl-C; then every child process this launcher started, and only those,
+is stopped by pid. The exit status says whether the run completed.
 """
 
 from __future__ import annotations
@@ -28,7 +30,14 @@ from tqdm import tqdm
 
 from experiments.config import ExperimentConfig, load_config, to_toml
 from experiments.provenance import check_directory, meta_table
-from operations.processes import Child, free_port, stop_all, tend_agents, wait_ready
+from operations.processes import (
+    Child,
+    agent_spawner,
+    free_port,
+    stop_all,
+    tend_agents,
+    wait_ready,
+)
 from operations.secure import GRANTS_FILE, check_secret_modes
 from operations.viewer import start_viewer
 from robot_agent.fitness import FITNESSES
@@ -141,6 +150,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "as its act is in (default: the world server's, 32)",
     )
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds")
+    p.add_argument(
+        "--agent-start",
+        choices=("fork", "exec"),
+        default="fork",
+        help="fork: agents forked from one process that has loaded the agent's code and "
+        "kernels, sharing that memory (default; robot_agent/spawner.py); exec: each agent a "
+        "python of its own",
+    )
     p.add_argument(
         "--observer-wait",
         type=float,
@@ -388,7 +405,8 @@ def run(args: argparse.Namespace) -> int:
         for agent_id, robots in plan.items()
         if hosted
     ]
-    children = [world, observer, *agents]
+    spawner = agent_spawner(args.agent_start, agents, logs, args.startup_timeout)
+    children = [world, observer, *agents, *([spawner.child] if spawner else [])]
 
     def record_pids() -> None:  # who to stop, for a user or a test, should this process die
         pids = {c.name: c.proc.pid for c in children if c.proc is not None}
@@ -420,6 +438,8 @@ def run(args: argparse.Namespace) -> int:
         if not hosted:
             print(agents_command(endpoint, run_id, n * k, k, secure), file=sys.stderr)
         wait_compiled(kernels, args.startup_timeout)
+        if spawner is not None:
+            spawner.start()
         for a in agents:
             a.start()
         complete = supervise(
@@ -444,7 +464,8 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     finally:
-        stop_all([*agents, observer, world, *([kernels] if hosted else [])])
+        forker = [spawner.child] if spawner is not None else []  # after its agents
+        stop_all([*agents, *forker, observer, world, *([kernels] if hosted else [])])
         signal.signal(signal.SIGINT, previous)
     state = "complete" if complete else "INCOMPLETE"
     print(f"run {state}: {out}", file=sys.stderr)

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from operations.processes import Child, stop_all, tend_agents
+from operations.processes import Child, agent_spawner, stop_all, tend_agents
 from operations.secure import check_secret_modes
 from swarm_protocol.errors import ConfigError
 from swarm_protocol.keys import MAX_ROBOT_ID, agent_id_of, check_id
@@ -100,6 +100,7 @@ def run_agents(args: argparse.Namespace) -> int:
         ]  # fmt: skip
 
     agents = [Child(a, agent_cmd(a, ids), logs / f"{a}.log") for a, ids in plan.items()]
+    spawner = agent_spawner(args.agent_start, agents, logs, args.startup_timeout)
     robots = [r for ids in plan.values() for r in ids]
     print(
         f"agents for robots {args.robot_ids} of run {run_id}: {len(agents)} processes, "
@@ -115,13 +116,15 @@ def run_agents(args: argparse.Namespace) -> int:
         kernels.start()  # numba's cache filled once, not by every agent at once
         while kernels.alive and not stop["flag"]:
             time.sleep(0.1)
+        if spawner is not None:
+            spawner.start()
         for a in agents:
             a.start()
         complete = supervise_agents(agents, args, stop)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
     finally:
-        stop_all([*agents, kernels])
+        stop_all([*agents, *([spawner.child] if spawner is not None else []), kernels])
         signal.signal(signal.SIGINT, previous)
     state = "complete" if complete else "INCOMPLETE"
     print(

@@ -60,9 +60,13 @@ def wait_for(predicate, timeout_s: float, what: str, interval: float = 0.05):
 
 
 def wait_started(out: Path, processes: int, timeout_s: float = 60) -> None:
-    """Wait until the launcher has recorded `processes` children (world, observer, agents)."""
+    """Wait until the launcher has recorded `processes` children (world, observer, agents;
+    not the spawner that forks the agents)."""
     wait_for(
-        lambda: (out / "pids.json").exists() and len(children(out)) == processes,
+        lambda: (
+            (out / "pids.json").exists()
+            and len([name for name in children(out) if name != "spawner"]) == processes
+        ),
         timeout_s,
         "all processes",
     )

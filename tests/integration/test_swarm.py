@@ -32,10 +32,11 @@ from tests.integration.conftest import (
 pytestmark = pytest.mark.integration
 
 
-def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_path):
+@pytest.mark.parametrize("agent_start", ["fork", "exec"])
+def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_path, agent_start):
     out = tmp_path / "three"
     proc = subprocess.run(
-        swarm_cmd(out, 3, "--evaluations", "2", "--steps", "150"),
+        swarm_cmd(out, 3, "--evaluations", "2", "--steps", "150", "--agent-start", agent_start),
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -45,9 +46,20 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert proc.returncode == 0, proc.stderr[-3000:]
         assert proc.stdout.strip() == str(out)
         assert "rerun" in proc.stderr and "complete" in proc.stderr
-        assert re.search(r"tick \d+: \d+ robots, .*, 6/6 evaluations written", proc.stderr)
+        # however short the run: the world says at once that the clock has started
+        assert "all 3 robots joined at tick 0" in proc.stderr
+        assert re.search(r"tick \d+: 3 robots, .*, 6/6 evaluations written", proc.stderr)
         # the closing line counts the agents that left once their reports were written
         assert "3/3 agents done, 6/6 evaluations written" in proc.stderr
+        # forked agents: one spawner, whose children they are; else each its own python
+        agents = {n: p for n, p in children(out).items() if n.startswith("agent")}
+        assert len(agents) == 3
+        assert ("spawner" in children(out)) == (agent_start == "fork")
+        assert (out / "logs/spawner.log").exists() == (agent_start == "fork")
+        if agent_start == "fork":  # the agents' lines in their own logs, in their own name
+            assert "agent-" not in (out / "logs/spawner.log").read_text()
+        for name in agents:
+            assert f"{name} INFO robots" in (out / f"logs/{name}.log").read_text()
         world_log = (out / "logs/world.log").read_text()
         # the clock starts once all three robots are in, however long each agent took to load
         assert "3 robots joined: the clock starts" in world_log
