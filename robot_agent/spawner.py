@@ -2,12 +2,15 @@
 
 An agent process spends most of its memory on what every agent loads alike: numpy, zenoh,
 numba and the machine code of its kernels. Started on its own (``python -m robot_agent``),
-each holds a private copy: 62 MB of USS each in a 128-agent swarm, 8.3 GB of PSS in all, and
-a 32-agent swarm took 13 s to come up while each agent imported numba. Forked from a process
-that loaded all of it once, an agent shares those pages with its siblings until it writes to
-them: 16 MB of USS and 20 MB of PSS each, and the same swarm up in 1 s (measured on this
-machine, docs/results/benchmarks.md). The launcher starts agents this way
-(``--agent-start fork``, the default); ``exec`` starts each on its own.
+each holds a private copy: 62 MB of USS an agent in a 128-agent swarm, 8.3 GB of PSS for the
+swarm with its world and observer, and a 32-agent swarm took 13 s to come up while every
+agent imported numba. Forked from a process that loaded all of it once, an agent shares those
+pages with its siblings until it writes to them: 16 MB of USS an agent, 2.4 GB for the same
+swarm, spawner included, and the 32 agents up in 1 s. Sharing one copy of the code also keeps
+more of it in the CPU's caches: one-robot swarms run at 60-68% of their Zenoh ceiling forked,
+47-56% started anew (measured on this project's 2-core machine, docs/results/benchmarks.md).
+The launcher starts agents this way (``--agent-start fork``, the default); ``exec`` starts
+each on its own.
 
 ``python -m robot_agent.spawner`` imports the agent, loads every kernel an agent uses, freezes
 what it holds out of the garbage collector's reach (``gc.freeze``: a collection would write to
@@ -19,7 +22,8 @@ stdout ``{"started": pid}``. When a child exits it replies ``{"exited": pid, "co
 the code as `subprocess.Popen.returncode` gives it (a signal's is negative).
 
 It forks only while it is single-threaded (no zenoh session, no thread: a fork copies one
-thread and would leave another's locks held). Its children die with it (SIGTERM, as the
+thread and would leave another's locks held), so it sets numpy's BLAS to one thread
+(`BLAS_THREADS`), for its children too. Its children die with it (SIGTERM, as the
 launcher's children die with the launcher), and it dies with the launcher. On SIGINT (the
 launcher stops each agent itself, by pid), on SIGTERM or when stdin closes (the launcher is
 gone: the signal is passed on to the children), it forks no more, reports its children's exits
@@ -47,6 +51,10 @@ from swarm_protocol.files import die_with_parent
 
 log = logging.getLogger("spawner")
 
+# numpy's OpenBLAS starts a thread per core when numpy is imported, and a process with threads
+# cannot fork safely: the spawner, and so its children, run BLAS on one thread (the kernels
+# never call BLAS, `swarm_protocol.compiled`; an agent's few numpy products are tiny)
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 # what an agent imports and compiles, loaded once here so that every child shares it
 PRELOAD = (
     "robot_agent.node",
@@ -70,6 +78,15 @@ def preload(modules: tuple[str, ...] = PRELOAD) -> int:
     for factory in factories:
         factory()
     return len(factories)
+
+
+def _threads() -> int:
+    """This process's threads, native ones included (a library's own threads are not in
+    `threading`), where /proc tells."""
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return threading.active_count()
 
 
 def _run_child(module: str, argv: list[str], log_path: str, parent: int) -> int:
@@ -146,8 +163,11 @@ class Spawner:
             and all(isinstance(a, str) for a in argv)
         ):
             raise ValueError("module and log must be strings and argv a list of strings")
-        if threading.active_count() != 1:
-            raise RuntimeError("the spawner is no longer single-threaded: it cannot fork")
+        if _threads() != 1:
+            raise RuntimeError(
+                f"the spawner runs {_threads()} threads: it cannot fork (a library it loaded "
+                "started a thread; --agent-start exec starts agents without it)"
+            )
         sys.stdout.flush()
         sys.stderr.flush()
         parent = os.getpid()
@@ -236,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     spawner = Spawner(args.grace)
     signal.signal(signal.SIGINT, spawner.stop)
     signal.signal(signal.SIGTERM, spawner.stop)
+    for name in BLAS_THREADS:  # numpy's BLAS would start its threads at import (see above)
+        os.environ.setdefault(name, "1")
     t0 = time.perf_counter()
     kernels = preload()
     gc.collect()

@@ -117,6 +117,8 @@ def test_a_forked_child_shares_what_the_spawner_loaded(spawner, tmp_path):
     # a child that wrote to little of it holds a small part of its own
     assert rss_mb > 100
     assert uss_mb < 0.25 * rss_mb, (uss_mb, rss_mb)
+    # and it forks from one thread: numpy's BLAS, which starts one a core, was told not to
+    assert len(os.listdir(f"/proc/{spawner.child.proc.pid}/task")) == 1
 
 
 LAUNCHER = textwrap.dedent(
