@@ -72,8 +72,8 @@ class Forked:
     code; should the spawner die first (its children then die by SIGTERM, `die_with_parent`),
     the code is -SIGTERM once the process is gone."""
 
-    def __init__(self, spawner: Spawner, pid: int) -> None:
-        self.spawner, self.pid = spawner, pid
+    def __init__(self, spawner: Spawner, pid: int, parent: _Life) -> None:
+        self.spawner, self.pid, self.parent = spawner, pid, parent
         self.returncode: int | None = None
         self.args = ["forked", str(pid)]
         try:
@@ -84,7 +84,7 @@ class Forked:
     def poll(self) -> int | None:
         if self.returncode is None:
             code = self.spawner.codes.get(self.pid)
-            if code is None and self.spawner.lost and self._gone():
+            if code is None and self.parent.ended and self._gone():
                 code = -signal.SIGTERM
             if code is not None:
                 self.returncode = code
@@ -111,6 +111,14 @@ class Forked:
         return self.returncode
 
 
+class _Life:
+    """One life of the spawner's process: once its last reply is read (`ended`), the codes of
+    its children still unreported are lost with it."""
+
+    def __init__(self) -> None:
+        self.ended = False
+
+
 class Spawner:
     """The launcher's side of `robot_agent.spawner`: agents forked from one process that has
     loaded the agent's code and kernels, so that they share that memory (its docstring gives
@@ -123,8 +131,8 @@ class Spawner:
         )
         self.startup_timeout_s = startup_timeout_s
         self.codes: dict[int, int] = {}  # pid -> exit code, as the spawner reports them
-        self.lost = False  # the spawner's process ended: its children's codes are unknown
         self.forked: list[Forked] = []  # every child it forked
+        self._life = _Life()
         self._replies: queue.SimpleQueue = queue.SimpleQueue()
         self._lock = threading.Lock()
 
@@ -133,14 +141,15 @@ class Spawner:
             self.child.restarts += 1
         logged = self.child.log.stat().st_size if self.child.log.exists() else 0
         self.child.start()
-        self.lost = False
-        self._replies = queue.SimpleQueue()
+        self._life, self._replies = _Life(), queue.SimpleQueue()
         threading.Thread(
-            target=self._read, args=(self.child.proc.stdout, self._replies), daemon=True
+            target=self._read,
+            args=(self.child.proc.stdout, self._replies, self._life),
+            daemon=True,
         ).start()
         wait_ready(self.child, "READY", self.startup_timeout_s, after=logged)
 
-    def _read(self, stream, replies: queue.SimpleQueue) -> None:
+    def _read(self, stream, replies: queue.SimpleQueue, life: _Life) -> None:
         for line in stream:
             try:
                 msg = json.loads(line)
@@ -150,7 +159,7 @@ class Spawner:
                 self.codes[int(msg["exited"])] = int(msg["code"])
             else:
                 replies.put(msg)
-        self.lost = True
+        life.ended = True
         replies.put(None)
 
     def spawn(self, cmd: list[str], log: Path) -> Forked:
@@ -173,7 +182,7 @@ class Spawner:
                 raise RuntimeError(
                     f"the spawner could not start {cmd[2]} ({why}); see {self.child.log}"
                 )
-            forked = Forked(self, int(reply["started"]))
+            forked = Forked(self, int(reply["started"]), self._life)
             self.forked.append(forked)
             return forked
 

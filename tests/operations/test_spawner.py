@@ -98,14 +98,18 @@ def test_a_garbled_request_is_refused_and_the_spawner_serves_on(spawner, tmp_pat
 
 def test_a_dead_spawner_takes_its_children_and_the_next_start_brings_it_back(spawner, tmp_path):
     orphan, flag = _child(spawner, tmp_path, "orphan")
+    other, other_flag = _child(spawner, tmp_path, "other")
     first = spawner.child.proc.pid
     os.kill(first, signal.SIGKILL)
-    # its child gets SIGTERM (the parent-death signal) and is reported with that code
+    # its children get SIGTERM (the parent-death signal) and are reported with that code
     assert orphan.proc.wait(timeout=20) == -signal.SIGTERM
     assert flag.read_text() == "ended by SIGTERM"
     again, _ = _child(spawner, tmp_path, "again")
     assert spawner.child.proc.pid != first and spawner.child.restarts == 1
     assert again.alive
+    # a child of the dead spawner first looked at after the new one started is gone too
+    assert other.proc.wait(timeout=20) == -signal.SIGTERM
+    assert other_flag.read_text() == "ended by SIGTERM"
 
 
 def test_a_forked_child_shares_what_the_spawner_loaded(spawner, tmp_path):
