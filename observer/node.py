@@ -35,7 +35,7 @@ from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_toml, sections
 from swarm_protocol.drops import Drops
 from swarm_protocol.errors import MessageError, SwarmError
-from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
+from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label, write_atomic
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
     EvalReport,
@@ -52,6 +52,8 @@ from world_server.sensors import SensorConfig
 from world_server.trace import FINE_CELL_UNITS, coarsen
 
 log = logging.getLogger("observer")
+# the run directory's file of the world traces still waiting for their reports at a stop
+HELD_TRACES = "held-traces.bin"
 
 
 class ObserverNode:
@@ -115,6 +117,7 @@ class ObserverNode:
         self._heat_dirty = bool(self.written)
         self.pairs = Pairs()
         self.drops = Drops(log)
+        self._load_held()
         self.duplicates = 0
         self.world_drops: dict[str, int] = {}
         self.stopping = False
@@ -246,10 +249,7 @@ class ObserverNode:
                 self._write(self.pairs.report(rep))
             elif kind == "trace":
                 rid = self.keys.robot_of(key, "trace")
-                tr = codec.decode(payload, "trace", robot_id=rid)
-                if tr.path_xy is not None:
-                    self._keep(self._paths, (rid, tr.evaluation), (tr.path_xy, tr.tick))
-                self._write(self.pairs.trace(rid, tr.evaluation, tr))
+                self._trace(rid, codec.decode(payload, "trace", robot_id=rid))
             elif kind == "clusters":
                 rid = self.keys.robot_of(key, "clusters")
                 sms = codec.decode(payload, "clusters", robot_id=rid)
@@ -264,6 +264,54 @@ class ObserverNode:
                 self._status(codec.decode(payload, "status"))
         except MessageError as err:
             self.drops.add(err)  # in the recording's events with the next status (each second)
+
+    def _trace(self, rid: int, tr: TraceMessage) -> None:
+        if tr.path_xy is not None:
+            self._keep(self._paths, (rid, tr.evaluation), (tr.path_xy, tr.tick))
+        self._write(self.pairs.trace(rid, tr.evaluation, tr))
+
+    # -- the traces held at a stop ----------------------------------------------------------
+    # A world trace comes before its agent's report (the world ends an evaluation before the
+    # agent hears of it). Stopped together (Ctrl-C), the world takes the traces it still
+    # keeps for us with it, while the agent's checkpoint keeps its report and gives it again
+    # after the rerun: a trace held here at the stop would be lost for good. So `close`
+    # writes the traces still waiting for their reports to the run directory, and a resumed
+    # observer takes them back.
+    def _load_held(self) -> None:
+        path = self.out / HELD_TRACES
+        if not path.exists():
+            return
+        try:
+            try:
+                raw = path.read_bytes()
+            except OSError as exc:
+                raise MessageError("bad-held-traces", f"cannot read it: {exc}") from None
+            try:
+                held = codec.unpackb(raw)
+            except (ValueError, TypeError) as exc:  # msgpack's errors are ValueErrors
+                raise MessageError("bad-held-traces", f"not msgpack: {exc}") from None
+            if not isinstance(held, list):
+                raise MessageError("bad-held-traces", f"{path} does not hold a list")
+            taken = 0
+            for item in held:
+                if not (isinstance(item, list) and len(item) == 2 and type(item[0]) is int):
+                    raise MessageError("bad-held-traces", f"{path}: not [robot, trace] pairs")
+                tr = codec.decode(item[1], "trace", robot_id=item[0])
+                if (item[0], tr.evaluation) not in self.written:
+                    self._trace(item[0], tr)
+                    taken += 1
+            log.info("took back %d traces held at the last stop (%s)", taken, path)
+        except MessageError as err:  # a torn or foreign file: what it held is lost, the run goes on
+            self.drops.add(MessageError("bad-held-traces", f"{path}: {err}"))
+
+    def _save_held(self) -> None:
+        path = self.out / HELD_TRACES
+        held = self.pairs.held_traces()
+        if not held:
+            path.unlink(missing_ok=True)
+            return
+        write_atomic(path, codec.packb([[rid, codec.encode(tr)] for rid, _, tr in held]))
+        log.info("%d traces wait for their reports: kept in %s for the next run", len(held), path)
 
     def _keep(self, store: dict, key: tuple[int, int], value: object) -> None:
         """Hold a recorded evaluation's path or sms until the other arrives; then log both."""
@@ -383,6 +431,12 @@ class ObserverNode:
         }
 
     def close(self) -> None:
+        while True:  # what came before the stop, a trace among it, is not lost with the queue
+            try:
+                self._handle(*self.events.get_nowait())
+            except queue.Empty:
+                break
+        self._save_held()
         self._publish_progress()  # the finished agents waiting on it may leave
         self._flush_heat()
         done = "complete" if self.complete else "stopped"

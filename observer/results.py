@@ -256,6 +256,10 @@ class Pairs:
         self._traces[key] = trace
         return self._met(key)
 
+    def held_traces(self) -> list[tuple[int, int, Any]]:
+        """The world's traces still waiting for their report: (robot, evaluation, trace)."""
+        return [(r, e, t) for (r, e), t in self._traces.items()]
+
     def pending(self, robot_id: int) -> str:
         """What of `robot_id` waits for its other half ("" if nothing): for a stall warning."""
         said = []

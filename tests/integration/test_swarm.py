@@ -661,3 +661,20 @@ def test_a_killed_launcher_leaves_no_process_behind(launched):
         return True
 
     wait_for(all_gone, 30, "the children to follow their launcher")
+
+
+def test_a_swarm_stopped_with_ctrl_c_again_and_again_resumes_to_every_row_once(launched):
+    """Each Ctrl-C lands at another moment of an evaluation: one at its end stops the world
+    and the observer together while the observer holds the world's trace, the agent's
+    report in its checkpoint (the observer keeps such traces in the run directory)."""
+    start, out = launched
+    args = ("--evaluations", "12", "--steps", "100", "--observer-wait", "30")
+    for stop in range(1, 4):
+        proc = start(4, *args)
+        wait_for(lambda stop=stop: len(rows(out)) >= 8 * stop, 120, f"8 x {stop} rows")
+        stop_with_ctrl_c(proc)
+    proc = start(4, *args)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
+    assert got == [(r, e) for r in range(4) for e in range(12)]  # no gap, no twice
