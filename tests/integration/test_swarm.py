@@ -668,13 +668,16 @@ def test_a_swarm_stopped_with_ctrl_c_again_and_again_resumes_to_every_row_once(l
     and the observer together while the observer holds the world's trace, the agent's
     report in its checkpoint (the observer keeps such traces in the run directory)."""
     start, out = launched
-    args = ("--evaluations", "12", "--steps", "100", "--observer-wait", "30")
-    for stop in range(1, 4):
+    args = ("--evaluations", "30", "--steps", "100", "--observer-wait", "30")
+    for _ in range(3):
+        before = len(rows(out))
         proc = start(4, *args)
-        wait_for(lambda stop=stop: len(rows(out)) >= 8 * stop, 120, f"8 x {stop} rows")
+        # rows of this run: its launcher is past its start, where Ctrl-C stops the swarm
+        wait_for(lambda before=before: len(rows(out)) >= before + 8, 120, "8 more rows")
         stop_with_ctrl_c(proc)
+    assert len(rows(out)) < 4 * 30  # each run was stopped before its end
     proc = start(4, *args)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr[-3000:]
     got = sorted((int(r["robot_id"]), int(r["evaluation"])) for r in rows(out))
-    assert got == [(r, e) for r in range(4) for e in range(12)]  # no gap, no twice
+    assert got == [(r, e) for r in range(4) for e in range(30)]  # no gap, no twice
