@@ -351,6 +351,8 @@ def run(args: argparse.Namespace) -> int:
         *(["--send-position"] if uses_position else []),
         *(["--own-shard-robots", str(args.own_shard_robots)] if args.own_shard_robots else []),
         *(["--grants", str(secure / GRANTS_FILE)] if secure is not None else []),
+        "--keep-dir",
+        str(out),
     ]
     # the robots begin together, however long each agent takes to load; a restarted world
     # goes on with whoever is there

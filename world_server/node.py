@@ -28,6 +28,7 @@ from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.drops import Drops
 from swarm_protocol.errors import ConfigError, MessageError, SwarmError
+from swarm_protocol.files import write_atomic
 from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
@@ -51,6 +52,8 @@ log = logging.getLogger("world_server")
 # traces kept for an observer that is away (0.1-2 kB each): past this many unacknowledged
 # ones the oldest go, counted as drops of kind "trace-unacknowledged"
 PENDING_TRACES = 100_000
+# in the run directory (--keep-dir): the traces the observer had not confirmed at the last stop
+KEPT_TRACES = "world-traces.bin"
 # In an isolated arena an agent of this many robots or more is stepped on its own, as soon as
 # its act is in, while the others compute. Stepping a World has a fixed cost, so agents of a
 # few robots are stepped together. Measured on 2 cores (docs/results/benchmarks.md): own
@@ -78,10 +81,12 @@ class WorldNode:
         own_shard_robots: int = OWN_SHARD_ROBOTS,
         grants: Grants | None = None,
         sms_every: int = 0,
+        keep_dir: Path | None = None,
     ) -> None:
         """`world`: the shared arena's World, or in an isolated arena the empty World whose
         settings the shards' Worlds copy. With `grants`, an agent joins only with robots it
-        was granted."""
+        was granted. With `keep_dir`, the traces the observer has not confirmed when the
+        node closes are kept there for the next world of the run (`_load_kept`)."""
         self.session, self.keys = session, keys
         self.clock_name = clock
         self.grants = grants
@@ -126,6 +131,8 @@ class WorldNode:
         # than the lookup (a pure memo; an agent's entry goes when it leaves)
         self._act_agent: dict[str, str] = {}
         self.outbox: Outbox[bytes] = Outbox(PENDING_TRACES)
+        self.keep_dir = keep_dir
+        self._load_kept(now)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.stopping = False
         k = self.keys
@@ -321,6 +328,44 @@ class WorldNode:
 
     def close(self) -> None:
         self._publish_status(time.monotonic())
+        self._save_kept()
+
+    # -- the unconfirmed traces, kept across a stop ---------------------------------------------
+    # Stopped together with the observer (Ctrl-C), the world would take the traces it keeps for
+    # the observer with it, while each agent's checkpoint keeps its report: a trace sent but not
+    # yet received would be lost for good (the observer keeps those it received, in its
+    # held-traces.bin). The next world of the run gives them again, as to any observer that
+    # comes; the observer's progress then confirms or discards them like any other.
+    def _load_kept(self, now: float) -> None:
+        if self.keep_dir is None or not (self.keep_dir / KEPT_TRACES).exists():
+            return
+        path = self.keep_dir / KEPT_TRACES
+        try:
+            try:
+                kept = codec.unpackb(path.read_bytes())
+            except (OSError, ValueError, TypeError) as exc:  # msgpack's errors are ValueErrors
+                raise MessageError("bad-kept-traces", f"{path}: {exc}") from None
+            if not isinstance(kept, list):
+                raise MessageError("bad-kept-traces", f"{path} does not hold a list")
+            for item in kept:
+                if not (isinstance(item, list) and len(item) == 2 and type(item[0]) is int):
+                    raise MessageError("bad-kept-traces", f"{path}: not [robot, trace] pairs")
+                trace = codec.decode(item[1], "trace", robot_id=item[0])
+                self.outbox.add(item[0], trace.evaluation, bytes(item[1]), now)
+            log.info("%d traces the observer had not confirmed, from %s", len(kept), path)
+        except MessageError as err:  # a torn or foreign file: the run goes on without it
+            self.drops.add(MessageError("bad-kept-traces", str(err)))
+
+    def _save_kept(self) -> None:
+        if self.keep_dir is None:
+            return
+        path = self.keep_dir / KEPT_TRACES
+        kept = [[robot_id, payload] for robot_id, _, payload in self.outbox.pending]
+        if kept:
+            write_atomic(path, codec.packb(kept))
+            log.info("%d traces the observer has not confirmed: kept in %s", len(kept), path)
+        else:
+            path.unlink(missing_ok=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -343,6 +388,13 @@ def main(argv: list[str] | None = None) -> int:
         "config's [swarm] send_position)",
     )
     p.add_argument("--snapshot-every", type=int, default=10, help="ticks between snapshots")
+    p.add_argument(
+        "--keep-dir",
+        type=Path,
+        default=None,
+        help="the run directory: traces the observer has not confirmed at a stop are kept "
+        f"there ({KEPT_TRACES}) and given again by the next world of the run",
+    )
     p.add_argument(
         "--start-robots",
         type=int,
@@ -428,6 +480,7 @@ def main(argv: list[str] | None = None) -> int:
             own_shard_robots=args.own_shard_robots,
             grants=grants,
             sms_every=record_sms_every,
+            keep_dir=args.keep_dir,
         )
 
         def stop(signum: int, frame: object) -> None:

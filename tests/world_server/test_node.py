@@ -93,3 +93,44 @@ def test_acts_are_taken_from_members_only_also_after_one_left(world_node):
         ticks = _answer(node, agents)
         assert len(ticks) == 2 and ticks[0] == ticks[1]
     assert node.drops.counts == {"unknown-agent": 1, "foreign-key": 1}
+
+
+def _trace_payload(rid, evaluation):
+    import numpy as np
+
+    from swarm_protocol.messages import TraceMessage
+
+    cells = np.array([1, 2], dtype=np.uint16)
+    return codec.encode(
+        TraceMessage(rid, evaluation, 99, cells, cells, (50.0, 50.0), 0.0, 10.0, False, 9.0)
+    )
+
+
+def test_traces_unconfirmed_at_a_stop_are_given_again_by_the_next_world(router_session, tmp_path):
+    from world_server.node import KEPT_TRACES
+
+    run = RunConfig(evaluations=3, steps=20)
+    first = WorldNode(router_session, KEYS, World("hard"), run, keep_dir=tmp_path)
+    for rid, evaluation in ((0, 0), (0, 1), (1, 0)):
+        first.outbox.add(rid, evaluation, _trace_payload(rid, evaluation), time.monotonic())
+    first.outbox.acknowledge({0: 1})  # the observer wrote robot 0's evaluation 0
+    first.close()
+    assert (tmp_path / KEPT_TRACES).exists()
+    again = WorldNode(router_session, KEYS, World("hard"), run, keep_dir=tmp_path)
+    resent = sorted((r, e, bytes(p)) for r, e, p in again.outbox.observer_came())
+    assert resent == [(0, 1, _trace_payload(0, 1)), (1, 0, _trace_payload(1, 0))]
+    again.outbox.acknowledge({0: 2, 1: 1})
+    again.close()
+    assert not (tmp_path / KEPT_TRACES).exists()  # nothing left unconfirmed
+
+
+def test_a_garbled_file_of_kept_traces_is_a_counted_drop_not_a_crash(router_session, tmp_path):
+    from world_server.node import KEPT_TRACES
+
+    run = RunConfig(evaluations=3, steps=20)
+    for garbage in (b"\x00garbage", codec.packb({"a": 1}), codec.packb([[0, b"xx"]])):
+        (tmp_path / KEPT_TRACES).write_bytes(garbage)
+        node = WorldNode(router_session, KEYS, World("hard"), run, keep_dir=tmp_path)
+        assert node.drops.counts == {"bad-kept-traces": 1}
+        assert len(node.outbox) == 0
+        node.close()
