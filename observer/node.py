@@ -35,7 +35,8 @@ from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_toml, sections
 from swarm_protocol.drops import Drops
 from swarm_protocol.errors import MessageError, SwarmError
-from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label, write_atomic
+from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
+from swarm_protocol.kept import read_traces, write_traces
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
     EvalReport,
@@ -279,39 +280,25 @@ class ObserverNode:
     # observer takes them back.
     def _load_held(self) -> None:
         path = self.out / HELD_TRACES
-        if not path.exists():
-            return
         try:
-            try:
-                raw = path.read_bytes()
-            except OSError as exc:
-                raise MessageError("bad-held-traces", f"cannot read it: {exc}") from None
-            try:
-                held = codec.unpackb(raw)
-            except (ValueError, TypeError) as exc:  # msgpack's errors are ValueErrors
-                raise MessageError("bad-held-traces", f"not msgpack: {exc}") from None
-            if not isinstance(held, list):
-                raise MessageError("bad-held-traces", f"{path} does not hold a list")
-            taken = 0
-            for item in held:
-                if not (isinstance(item, list) and len(item) == 2 and type(item[0]) is int):
-                    raise MessageError("bad-held-traces", f"{path}: not [robot, trace] pairs")
-                tr = codec.decode(item[1], "trace", robot_id=item[0])
-                if (item[0], tr.evaluation) not in self.written:
-                    self._trace(item[0], tr)
-                    taken += 1
-            log.info("took back %d traces held at the last stop (%s)", taken, path)
+            held = read_traces(path, "bad-held-traces")
         except MessageError as err:  # a torn or foreign file: what it held is lost, the run goes on
-            self.drops.add(MessageError("bad-held-traces", f"{path}: {err}"))
+            self.drops.add(err)
+            return
+        taken = [(rid, tr) for rid, tr, _ in held if (rid, tr.evaluation) not in self.written]
+        for rid, tr in taken:
+            self._trace(rid, tr)
+        if held:
+            log.info("took back %d traces held at the last stop (%s)", len(taken), path)
 
     def _save_held(self) -> None:
         path = self.out / HELD_TRACES
         held = self.pairs.held_traces()
-        if not held:
-            path.unlink(missing_ok=True)
-            return
-        write_atomic(path, codec.packb([[rid, codec.encode(tr)] for rid, _, tr in held]))
-        log.info("%d traces wait for their reports: kept in %s for the next run", len(held), path)
+        write_traces(path, [(rid, codec.encode(tr)) for rid, _, tr in held])
+        if held:
+            log.info(
+                "%d traces wait for their reports: kept in %s for the next run", len(held), path
+            )
 
     def _keep(self, store: dict, key: tuple[int, int], value: object) -> None:
         """Hold a recorded evaluation's path or sms until the other arrives; then log both."""

@@ -28,8 +28,8 @@ from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_sections, load_toml
 from swarm_protocol.drops import Drops
 from swarm_protocol.errors import ConfigError, MessageError, SwarmError
-from swarm_protocol.files import write_atomic
 from swarm_protocol.grants import Grants
+from swarm_protocol.kept import read_traces, write_traces
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
     ObserverProgress,
@@ -337,35 +337,27 @@ class WorldNode:
     # held-traces.bin). The next world of the run gives them again, as to any observer that
     # comes; the observer's progress then confirms or discards them like any other.
     def _load_kept(self, now: float) -> None:
-        if self.keep_dir is None or not (self.keep_dir / KEPT_TRACES).exists():
+        if self.keep_dir is None:
             return
         path = self.keep_dir / KEPT_TRACES
         try:
-            try:
-                kept = codec.unpackb(path.read_bytes())
-            except (OSError, ValueError, TypeError) as exc:  # msgpack's errors are ValueErrors
-                raise MessageError("bad-kept-traces", f"{path}: {exc}") from None
-            if not isinstance(kept, list):
-                raise MessageError("bad-kept-traces", f"{path} does not hold a list")
-            for item in kept:
-                if not (isinstance(item, list) and len(item) == 2 and type(item[0]) is int):
-                    raise MessageError("bad-kept-traces", f"{path}: not [robot, trace] pairs")
-                trace = codec.decode(item[1], "trace", robot_id=item[0])
-                self.outbox.add(item[0], trace.evaluation, bytes(item[1]), now)
-            log.info("%d traces the observer had not confirmed, from %s", len(kept), path)
+            kept = read_traces(path, "bad-kept-traces")
         except MessageError as err:  # a torn or foreign file: the run goes on without it
-            self.drops.add(MessageError("bad-kept-traces", str(err)))
+            self.drops.add(err)
+            return
+        for robot_id, trace, payload in kept:
+            self.outbox.add(robot_id, trace.evaluation, payload, now)
+        if kept:
+            log.info("%d traces the observer had not confirmed, from %s", len(kept), path)
 
     def _save_kept(self) -> None:
         if self.keep_dir is None:
             return
         path = self.keep_dir / KEPT_TRACES
-        kept = [[robot_id, payload] for robot_id, _, payload in self.outbox.pending]
+        kept = [(robot_id, bytes(payload)) for robot_id, _, payload in self.outbox.pending]
+        write_traces(path, kept)
         if kept:
-            write_atomic(path, codec.packb(kept))
             log.info("%d traces the observer has not confirmed: kept in %s", len(kept), path)
-        else:
-            path.unlink(missing_ok=True)
 
 
 def main(argv: list[str] | None = None) -> int:
