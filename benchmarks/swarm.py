@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from operations.processes import Child, Spawner, free_port, stop_all, wait_ready
+from operations.processes import Child, agent_spawner, free_port, stop_all, wait_ready
 from swarm_protocol import codec
 from swarm_protocol import node as znode
 from swarm_protocol.keys import Keys
@@ -99,7 +99,7 @@ def _start(
             "30",
         ]
     procs = [_spawn(world_args, tmpd / "world.log")]
-    spawner, forker = None, []
+    forker: list[Child] = []
     try:
         wait_ready(procs[0], "READY", 60)
         if observer:
@@ -108,6 +108,7 @@ def _start(
             observer_args += ["--fitness", "curiosity", "--connect", endpoint]
             procs.append(_spawn(observer_args, tmpd / "observer.log"))
             wait_ready(procs[1], "READY", 60)
+        real = []
         for i in range(agents):
             first = str(i * per_agent)
             if null:
@@ -122,6 +123,7 @@ def _start(
                     "--connect",
                     endpoint,
                 ]
+                procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
             else:
                 args = [
                     "-m",
@@ -139,15 +141,12 @@ def _start(
                     "--connect",
                     endpoint,
                 ]
-            if null:
-                procs.append(_spawn(args, tmpd / f"agent-{i}.log"))
-                continue
-            if spawner is None:
-                spawner = Spawner(tmpd / "spawner.log")
-                forker = [spawner.child]
-                spawner.start()
-            agent = Child(f"agent-{i}", [sys.executable, *args], tmpd / f"agent-{i}.log")
-            agent.spawner = spawner
+                real.append(Child(f"agent-{i}", [sys.executable, *args], tmpd / f"agent-{i}.log"))
+        spawner = agent_spawner("fork", real, tmpd, startup_timeout_s=120)
+        if spawner is not None:
+            forker = [spawner.child]
+            spawner.start()
+        for agent in real:
             agent.start()
             procs.append(agent)
     except BaseException:

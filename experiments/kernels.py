@@ -15,22 +15,18 @@ import importlib
 import sys
 import time
 
+from robot_agent.spawner import KERNEL_MODULES as AGENT_KERNEL_MODULES
 from swarm_protocol.compiled import registered
 
-# every module that defines a kernel; a test checks that this list misses none
+# every module that defines a kernel: the world's and the agent's (which the spawner loads);
+# a test checks that this list misses none
 KERNEL_MODULES = (
     "world_server.physics",
     "world_server.world",
     "world_server.sensors",
     "world_server.trace",
     "world_server.loop",
-    "robot_agent.agent",
-    "robot_agent.controller",
-    "robot_agent.entropy",
-    "robot_agent.fitness.displacement",
-    "robot_agent.fitness.novelty",
-    "robot_agent.turn",
-    "swarm_protocol.tickwire",
+    *AGENT_KERNEL_MODULES,
 )
 
 

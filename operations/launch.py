@@ -408,7 +408,8 @@ def run(args: argparse.Namespace) -> int:
         if hosted
     ]
     spawner = agent_spawner(args.agent_start, agents, logs, args.startup_timeout)
-    children = [world, observer, *agents, *([spawner.child] if spawner else [])]
+    forker = [spawner.child] if spawner is not None else []  # stopped after its agents
+    children = [world, observer, *agents, *forker]
 
     def record_pids() -> None:  # who to stop, for a user or a test, should this process die
         pids = {c.name: c.proc.pid for c in children if c.proc is not None}
@@ -466,7 +467,6 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     finally:
-        forker = [spawner.child] if spawner is not None else []  # after its agents
         stop_all([*agents, *forker, observer, world, *([kernels] if hosted else [])])
         signal.signal(signal.SIGINT, previous)
     state = "complete" if complete else "INCOMPLETE"

@@ -55,9 +55,8 @@ log = logging.getLogger("spawner")
 # cannot fork safely: the spawner, and so its children, run BLAS on one thread (the kernels
 # never call BLAS, `swarm_protocol.compiled`; an agent's few numpy products are tiny)
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-# what an agent imports and compiles, loaded once here so that every child shares it
-PRELOAD = (
-    "robot_agent.node",
+# the modules that define an agent's kernels (experiments/kernels.py adds the world's)
+KERNEL_MODULES = (
     "robot_agent.agent",
     "robot_agent.controller",
     "robot_agent.entropy",
@@ -66,6 +65,8 @@ PRELOAD = (
     "robot_agent.turn",
     "swarm_protocol.tickwire",
 )
+# what an agent imports and compiles, loaded once here so that every child shares it
+PRELOAD = ("robot_agent.node", *KERNEL_MODULES)
 
 
 def preload(modules: tuple[str, ...] = PRELOAD) -> int:
@@ -163,9 +164,10 @@ class Spawner:
             and all(isinstance(a, str) for a in argv)
         ):
             raise ValueError("module and log must be strings and argv a list of strings")
-        if _threads() != 1:
+        threads = _threads()
+        if threads != 1:
             raise RuntimeError(
-                f"the spawner runs {_threads()} threads: it cannot fork (a library it loaded "
+                f"the spawner runs {threads} threads: it cannot fork (a library it loaded "
                 "started a thread; --agent-start exec starts agents without it)"
             )
         sys.stdout.flush()
