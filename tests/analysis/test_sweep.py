@@ -115,10 +115,14 @@ def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(swept, tmp_path):
         while time.monotonic() < deadline:
             if list(out.glob("baseline/*/*/run-*/state-*.bin")):
                 break
-            time.sleep(0.05)
+            time.sleep(0.001)
         else:
             pytest.fail("the sweep did not progress")
+        # The runs take about 0.1 s from their first checkpoint to their last on a fast
+        # machine: freeze the whole group at once, so the Ctrl-C lands inside them.
+        os.killpg(proc.pid, signal.SIGSTOP)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the sweep's whole process group
+        os.killpg(proc.pid, signal.SIGCONT)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
