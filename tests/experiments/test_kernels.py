@@ -34,7 +34,9 @@ def test_the_compile_command_knows_every_module_that_defines_a_kernel():
 
     for name in KERNEL_MODULES:
         __import__(name)
-    assert len(registered()) == count
+    # the model's kernels (a benchmark's, imported by an earlier test, are not the command's)
+    ours = [f for f in registered() if f.python.__module__.split(".")[0] in PACKAGES]
+    assert len(ours) == count
 
 
 COUNT = (
