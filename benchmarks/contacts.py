@@ -92,6 +92,8 @@ class _Contacts:
         phys.sync()
         self.xy = np.ascontiguousarray(phys.positions(), dtype=float)
         self.bias = np.zeros_like(self.xy)
+        # `patched`'s buffers: velocities by robot, positions by robot then in pymunk's order
+        self.velocity, self.shifted, self.native = (np.empty_like(self.xy) for _ in range(3))
         self.walls = np.ascontiguousarray(phys.arena.walls, dtype=float).reshape(-1, 4)
         w = max(1, len(self.walls))
         self.normal, self.gap, self.impulse = np.zeros((w, 2)), np.zeros(w), np.zeros(w)
@@ -134,11 +136,10 @@ def patched() -> Iterator[None]:
         self.sync()
         got = _state(self)
         n, order = len(self.order_array), self.order_array  # pymunk's body k is robot order[k]
-        native = self.velocity_array.reshape(-1, 2)[:n]
-        velocity = np.empty((n, 2))
-        velocity[order] = native
-        got.step(self, velocity)
-        return (got.xy + self.offsets[:n])[order].ravel()
+        got.velocity[order] = self.velocity_array.reshape(-1, 2)[:n]
+        got.step(self, got.velocity)
+        np.add(got.xy, self.offsets[:n], out=got.shifted)
+        return np.take(got.shifted, order, axis=0, out=got.native).ravel()
 
     cls.advance, cls.place = new_advance, new_place
     try:
@@ -154,22 +155,30 @@ def _motion(rng: np.random.Generator, n: int, steps: int, speed: float) -> np.nd
     return np.stack([np.cos(heading), np.sin(heading)], -1) * speed
 
 
-def fidelity(n: int = 16, steps: int = 3000, *, arena: str = "hard", seed: int = 1) -> dict:
-    """The largest difference (units) between pymunk's positions and `_resolve`'s after one
-    control step from the same positions, over `steps` steps of `n` robots; and how many of
-    those robot-steps met a wall."""
+def _setup(
+    n: int, steps: int, arena: str, seed: int
+) -> tuple[_physics.Physics, _Contacts, np.ndarray]:
+    """`n` isolated robots at the start: their Physics, `_resolve`'s state for them, and a
+    motion (C-contiguous rows) to drive both with."""
     world = World(arena, mode="isolated")
     for _ in range(n):
         world.add_robot()
     phys = world.physics
-    phys.sync()
-    state = _Contacts(phys)
     motion = _motion(np.random.default_rng(seed), n, steps, world.robot.max_translation_units)
+    return phys, _Contacts(phys), motion
+
+
+def fidelity(n: int = 16, steps: int = 3000, *, arena: str = "hard", seed: int = 1) -> dict:
+    """The largest difference (units) between pymunk's positions and `_resolve`'s after one
+    control step from the same positions, over `steps` steps of `n` robots; and how many of
+    those robot-steps met a wall."""
+    phys, state, motion = _setup(n, steps, arena, seed)
+    vel = phys.velocity_array.reshape(-1, 2)[:n]
     worst, touched = 0.0, 0
     for v in motion:
         start = state.xy.copy()
-        state.step(phys, np.ascontiguousarray(v))
-        phys.velocity_array.reshape(-1, 2)[:n] = v[phys.order_array]
+        state.step(phys, v)
+        np.take(v, phys.order_array, axis=0, out=vel)
         phys.advance()
         theirs = phys.positions()
         worst = max(worst, float(np.abs(theirs - state.xy).max()))
@@ -180,22 +189,16 @@ def fidelity(n: int = 16, steps: int = 3000, *, arena: str = "hard", seed: int =
 
 def cost(n: int, steps: int, *, arena: str = "hard", seed: int = 1) -> dict:
     """us a robot-step of `_resolve` and of pymunk's `advance`, on the same motion."""
-    world = World(arena, mode="isolated")
-    for _ in range(n):
-        world.add_robot()
-    phys = world.physics
-    phys.sync()
-    state = _Contacts(phys)
-    motion = _motion(np.random.default_rng(seed), n, steps, world.robot.max_translation_units)
-    state.step(phys, np.ascontiguousarray(motion[0]))  # loaded before timing
+    phys, state, motion = _setup(n, steps, arena, seed)
+    state.step(phys, motion[0])  # loaded before timing
     start = time.perf_counter()
     for v in motion:
-        state.step(phys, np.ascontiguousarray(v))
+        state.step(phys, v)
     ours = time.perf_counter() - start
-    vel = phys.velocity_array.reshape(-1, 2)
+    vel = phys.velocity_array.reshape(-1, 2)[:n]
     start = time.perf_counter()
     for v in motion:
-        vel[:n] = v[phys.order_array]
+        np.take(v, phys.order_array, axis=0, out=vel)
         phys.advance()
     theirs = time.perf_counter() - start
     per = 1e6 / (n * steps)
