@@ -47,7 +47,7 @@ from swarm_protocol.errors import ConfigError, MessageError
 from swarm_protocol.files import EXIT_WRITE_FAILED, write_atomic
 from swarm_protocol.grants import Grants
 from swarm_protocol.keys import Keys, agent_plan, check_id
-from swarm_protocol.messages import ObserverProgress
+from swarm_protocol.messages import ObserverProgress, WorldStatus
 from swarm_protocol.served import SMS_EVERY, sms_every
 from world_server.arena import load_arena
 
@@ -547,7 +547,7 @@ def supervise(
     session = znode.open_session(opts)
     try:
         sub = session.declare_subscriber(
-            Keys(run_id).status, lambda s: status_q.put(s.payload.to_bytes())
+            Keys(run_id).status, lambda s: status_q.put((time.monotonic(), s.payload.to_bytes()))
         )
         progress_sub = session.declare_subscriber(
             Keys(run_id).observer_progress, lambda s: progress_q.put(s.payload.to_bytes())
@@ -565,14 +565,25 @@ def supervise(
                     status.tick, len(status.robot_ids), status.ticks_per_s, done, len(agents)
                 )
 
-        while not stop_requested["flag"]:
+        def take_statuses() -> WorldStatus | None:
+            """Every status that came, each seen (a short run's come close together); the last."""
+            nonlocal all_joined
+            latest = status
             while True:
                 try:
-                    status = codec.decode(status_q.get_nowait(), "status")
+                    at, payload = status_q.get_nowait()
+                    latest = codec.decode(payload, "status")
                 except queue.Empty:
-                    break
+                    return latest
                 except MessageError:
                     continue
+                bar.seen(latest.tick, len(latest.robot_ids), at)
+                if not all_joined and len(latest.robot_ids) >= robots:
+                    all_joined = True
+                    print(f"all {robots} robots joined at tick {latest.tick}", file=sys.stderr)
+
+        while not stop_requested["flag"]:
+            status = take_statuses()
             while True:
                 try:
                     progress = codec.decode(progress_q.get_nowait(), "progress")
@@ -582,9 +593,6 @@ def supervise(
                     continue
                 assert isinstance(progress, ObserverProgress)
                 bar.written(sum(min(n, evaluations) for n in progress.rows.values()))
-            if status is not None and not all_joined and len(status.robot_ids) >= robots:
-                all_joined = True
-                print(f"all {robots} robots joined at tick {status.tick}", file=sys.stderr)
             if agents and not all_joined and time.monotonic() > joined_by:
                 raise RuntimeError(
                     f"only {0 if status is None else len(status.robot_ids)} of "
@@ -617,6 +625,7 @@ def supervise(
                         except subprocess.TimeoutExpired:
                             continue
                     a.finished = a.finished or a.proc.returncode == 0
+                status = take_statuses()  # the world's last, sent as its agents finished
                 show_status()  # the closing line counts the agents that just left
                 return observer.proc.returncode == 0 and all(a.finished for a in agents)
             show_status()
@@ -639,6 +648,11 @@ class RunProgress:
         self.every_s = every_s
         self._last = -math.inf  # the first status prints at once, however young the clock
         self._line = ""
+        # for the closing line: the run's robots and last tick (its agents leave at the end, and
+        # a short run ends within its first second), and when the clock was first seen going
+        self._robots = self._agents = self._agents_done = 0
+        self._first: tuple[float, int] | None = None
+        self._latest: tuple[float, int] | None = None
         self._bar = (
             tqdm(total=total, desc="evaluations written", unit="eval", dynamic_ncols=True)
             if sys.stderr.isatty()
@@ -650,7 +664,17 @@ class RunProgress:
             self._bar.update(n - self.done)
         self.done = max(self.done, n)
 
+    def seen(self, tick: int, robots: int, now: float) -> None:
+        """A world status, each one (the closing line's figures), shown or not; `now`: when it
+        came (time.monotonic)."""
+        self._robots = max(self._robots, robots)
+        if robots and self._first is None:
+            self._first = (now, tick)
+        if self._latest is None or tick > self._latest[1]:
+            self._latest = (now, tick)
+
     def status(self, tick: int, robots: int, ticks_per_s: float, done: int, agents: int) -> None:
+        self._agents, self._agents_done = agents, done
         self._line = (
             f"tick {tick}: {robots} robots, {ticks_per_s:.0f} ticks/s, {done}/{agents} agents done"
         )
@@ -662,8 +686,20 @@ class RunProgress:
             self._last = time.monotonic()
             print(f"{self._line}, {self.done}/{self.total} evaluations written", file=sys.stderr)
 
+    def closing_line(self) -> str:
+        """The run as a whole: its last tick, the most robots it had at once, its mean rate."""
+        if self._latest is None:
+            return ""
+        (t0, tick0), (t1, tick1) = self._first or self._latest, self._latest
+        rate = (tick1 - tick0) / (t1 - t0) if t1 > t0 else 0.0
+        return (
+            f"tick {tick1}: {self._robots} robots, {rate:.0f} ticks/s on average, "
+            f"{self._agents_done}/{self._agents} agents done, "
+            f"{self.done}/{self.total} evaluations written"
+        )
+
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
-        elif self._line:
-            print(f"{self._line}, {self.done}/{self.total} evaluations written", file=sys.stderr)
+        if line := self.closing_line():
+            print(line, file=sys.stderr)

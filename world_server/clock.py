@@ -172,6 +172,7 @@ class Clock:
         self.drops = drops or Drops(log)
         self.members: dict[str, Member] = {}
         self.robots: set[int] = set()  # every robot in the run, placed or waiting for the start
+        self._finished = 0  # members whose robots did all their evaluations
         self.shards: dict[int, Shard] = {SHARED: Shard()} if self.shared else {}
         self._next_shard = SHARED + 1
         self._pool: int | None = None  # an isolated arena's shard for agents of few robots
@@ -195,6 +196,11 @@ class Clock:
     @property
     def agent_ids(self) -> list[str]:
         return sorted([*self.members, *self._queued])
+
+    @property
+    def all_finished(self) -> bool:
+        """Every member's robots did all their evaluations: no shard steps again."""
+        return bool(self.members) and self._finished == len(self.members)
 
     def next_timer(self) -> float:
         """When the node should hand in the next `Timer` (if no event comes first)."""
@@ -274,6 +280,7 @@ class Clock:
             return
         shard = self.shards[m.shard]
         self.robots.difference_update(m.robot_ids)
+        self._finished -= m.finished
         del shard.members[agent_id]
         shard.waiting.discard(agent_id)
         last = m.shard != SHARED and m.shard != self._pool
@@ -350,6 +357,7 @@ class Clock:
             # the agent now only waits for the observer: waiting for its acts would stall
             # every other robot for the act timeout
             m.finished = True
+            self._finished += 1
             self._set_barrier(m, False)
             log.info("agent %s finished: out of the barrier", agent_id)
         if not shard.waiting:  # the shard's last act of its tick: it may step now

@@ -159,6 +159,7 @@ class WorldNode:
         self._tick_started = time.perf_counter()
         self._status_time = now
         self._started_said = False  # the status that the clock has started has gone out
+        self._finished_said = False  # the status that every member has finished has gone out
 
     # -- callbacks only enqueue -----------------------------------------------------------------
     def _on_act(self, sample: zenoh.Sample) -> None:
@@ -188,6 +189,11 @@ class WorldNode:
                 # status, and the launcher would never see that every robot joined
                 self._started_said = True
                 self._publish_status(time.monotonic())
+            if self.clock.all_finished != self._finished_said:
+                # the run's last tick, with every robot still in: its agents leave next
+                self._finished_said = not self._finished_said
+                if self._finished_said:
+                    self._publish_status(time.monotonic())
 
     def _handle(self, event: tuple, now: float) -> None:
         kind = event[0]

@@ -48,9 +48,10 @@ def test_launch_three_agents_completes_with_everything_in_the_run_directory(tmp_
         assert "rerun" in proc.stderr and "complete" in proc.stderr
         # however short the run: the world says at once that the clock has started
         assert "all 3 robots joined at tick 0" in proc.stderr
-        assert re.search(r"tick \d+: 3 robots, .*, 6/6 evaluations written", proc.stderr)
-        # the closing line counts the agents that left once their reports were written
-        assert "3/3 agents done, 6/6 evaluations written" in proc.stderr
+        # the closing line: the run's last tick and robots, though its agents have left, and
+        # the agents that left once their reports were written
+        closing = r"tick 300: 3 robots, \d+ ticks/s on average, 3/3 agents done, 6/6 evaluations"
+        assert re.search(closing, proc.stderr), proc.stderr[-3000:]
         # forked agents: one spawner, whose children they are; else each its own python
         agents = {n: p for n, p in children(out).items() if n.startswith("agent")}
         assert len(agents) == 3

@@ -146,6 +146,22 @@ def test_an_agent_that_leaves_releases_the_barrier():
     assert h.sent == [("a", 2)] and h.clock.tick == 2  # a stepped ticks 0 and 1
 
 
+def test_the_clock_says_when_every_member_has_finished():
+    h = Harness("isolated", {"a": (0,), "b": (1,)}, own_shard_robots=1)
+    h.act("a", 0, done=True)
+    assert not h.clock.all_finished  # b still steps
+    h.act("b", 0, done=True)
+    assert h.clock.all_finished
+    h.handle(Left("a"))  # a finished member leaves: the others are still all finished
+    assert h.clock.all_finished
+    h.handle(Joined("c", (2,)))  # a newcomer has its evaluations to do
+    assert not h.clock.all_finished
+    h.handle(Left("c"))
+    assert h.clock.all_finished
+    h.handle(Left("b"))
+    assert not h.clock.all_finished  # nobody left to have finished
+
+
 def test_a_second_act_for_one_step_or_an_act_of_another_tick_is_dropped():
     h = Harness("shared", {"a": (0,), "b": (1,)})
     h.act("a", 0, command=(1.0, 0.0))
