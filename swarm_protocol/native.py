@@ -19,7 +19,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["call_p_f8", "call_ppp", "load_i64", "store_i32"]
+__all__ = ["call_p_f8", "call_pp", "call_ppp", "load_i64", "store_i32"]
 
 _VOID_P = ir.IntType(8).as_pointer()
 
@@ -41,6 +41,24 @@ def call_p_f8(typingctx, function, pointer, value):
         return context.get_dummy_value()
 
     return types.void(types.int64, types.int64, types.float64), codegen
+
+
+@intrinsic
+def call_pp(typingctx, function, a, b):
+    """``function(a, b)``: a ``(*)(void *, void *)`` at `function`; what it returns (if
+    anything) is dropped."""
+    if (function, a, b) != (types.int64,) * 3:
+        return None
+
+    def codegen(context, builder, signature, args):
+        fn, *pointers = args
+        fnty = ir.FunctionType(ir.VoidType(), [_VOID_P] * 2)
+        builder.call(
+            builder.inttoptr(fn, fnty.as_pointer()), [_pointer(builder, p) for p in pointers]
+        )
+        return context.get_dummy_value()
+
+    return types.void(types.int64, types.int64, types.int64), codegen
 
 
 @intrinsic

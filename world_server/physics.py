@@ -28,6 +28,19 @@ in a shared arena 0.49 and 0.038 units after 2 and 3, and robots overlapping eac
 gets the same number of steps, so no robot's motion depends on another's contacts.
 Friction and elasticity are zero and the moment of inertia infinite: contacts never rotate
 a robot, they only stop or slide it.
+
+Parked robots
+-------------
+In an isolated arena, a robot that cannot touch a wall in this control step, and has not
+touched one for the steps before it, has its disc taken out of pymunk's space for the step
+("parked"); its body stays and pymunk moves it as before, so its position is the same number.
+Such a robot has no contact for chipmunk to find, and no cached one to warm-start from (a
+contact is kept `collision_persistence` pymunk steps after it ends, and is only ever made by
+overlapping discs): without its disc it skips the broad phase, which is most of what pymunk
+spends on it. "Cannot touch" is a bound: the wall clearance of its grid cell (a lower bound of
+the distance from any point of the cell to the nearest wall, `_clearance_grid`) exceeds its
+radius plus the distance it moves. In the hard maze about 60% of the pipeline's robot-steps
+are parked. A shared arena parks nobody (robots touch each other).
 """
 
 from __future__ import annotations
@@ -44,13 +57,22 @@ from world_server.config import Mode, PhysicsConfig
 
 _BINADE = 2.0**20  # every coordinate pymunk sees lies in [2**20, 2**21)
 _MARGIN_UNITS = 64.0
+PARK = True  # isolated arenas park robots far from every wall (`Physics(park=...)` overrides)
+_CLEARANCE_CELL_UNITS = 1.0
+_REACH_SLACK_UNITS = 1e-3  # over the bound's own rounding (coordinates resolve to 2**-32)
 
 
 class Physics:
     """Robots as pymunk discs. Robots are addressed by index ``0 .. capacity-1``."""
 
     def __init__(
-        self, arena: Arena, radius_units: float, *, mode: Mode, config: PhysicsConfig | None = None
+        self,
+        arena: Arena,
+        radius_units: float,
+        *,
+        mode: Mode,
+        config: PhysicsConfig | None = None,
+        park: bool | None = None,
     ) -> None:
         if mode not in ("isolated", "shared"):
             raise ValueError(f"mode must be 'isolated' or 'shared', got {mode!r}")
@@ -92,6 +114,20 @@ class Physics:
         self._stale = False  # robots came or went: native order and buffers to rebuild
         self._touched = True  # bodies or shapes added or removed since the last step
         self._advance = _advance()  # compiled (or loaded) now, before the first tick
+        # parking (see the module's docstring): per robot index, its disc out of the space, how
+        # many control steps in a row it has been out of reach, its cpShape; pymunk's positions
+        # after the last step (native order), None after robots came or went
+        self.park = mode == "isolated" and (PARK if park is None else bool(park))
+        self.parked_steps = 0  # robot-steps parked so far (benchmarks, tests)
+        if self.park:
+            self._clearance, self._frame = _clearance_grid(arena, _CLEARANCE_CELL_UNITS)
+            self._park = _park()
+            # steps out of reach before parking: the contacts pymunk keeps have expired
+            self._needed = math.ceil(self.space.collision_persistence / (1 + self._settle_steps))
+        self._parked = np.zeros(0, dtype=bool)
+        self._streak = np.zeros(0, dtype=np.int64)
+        self._shapes = np.zeros(0, dtype=np.int64)
+        self._last: np.ndarray | None = None
         if mode == "shared":
             self._add_copy()
 
@@ -232,11 +268,30 @@ class Physics:
             self._touched = False
             where = self._advance(self._native, steps - 1, False)
         else:
+            if self.park and self._last is not None:
+                self.parked_steps += self._park(
+                    self._native, self._last, self._order, self._offsets, self._vel,
+                    self._clearance, self._frame, self.radius + _REACH_SLACK_UNITS,
+                    self._needed, self._streak, self._parked, self._shapes,
+                )  # fmt: skip
             where = self._advance(self._native, steps, True)
-        return self._get_call.view(where)
+        self._last = self._get_call.view(where)
+        return self._last
+
+    def _unpark_all(self) -> None:
+        """Every parked disc back in the space, every streak from zero: before pymunk's own
+        calls add or remove anything (they must find the space as they left it)."""
+        self._last = None
+        self._streak[:] = 0
+        if self._parked.any():
+            space = self.space._space
+            for idx in np.flatnonzero(self._parked):
+                pb.lib.cpSpaceAddShape(space, next(iter(self._bodies[idx].shapes))._shape)
+            self._parked[:] = False
 
     # -- internals ----------------------------------------------------------------------
     def _spawn(self, idx: int, xy: np.ndarray | tuple[float, float]) -> None:
+        self._unpark_all()
         body = pymunk.Body(1.0, math.inf)
         body.position = tuple(self._offsets[idx] + np.asarray(xy, dtype=float))
         shape = pymunk.Circle(body, self.radius)
@@ -248,6 +303,7 @@ class Physics:
 
     def _despawn(self, idx: int) -> None:
         body = self._require(idx)
+        self._unpark_all()
         self.space.remove(body, *body.shapes)
         self._touched = True
         self._bodies[idx] = None
@@ -267,6 +323,7 @@ class Physics:
             return self._add_copy()
 
     def _add_copy(self) -> int:
+        self._unpark_all()
         copy = len(self._copies)
         if copy >= self.columns * self.columns:
             raise RuntimeError(f"more than {self.columns**2} isolated arena copies")
@@ -334,9 +391,19 @@ class Physics:
         self._set_call = _BatchCall(pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
         self._get_call = _BatchCall(pb.BodyFields.POSITION, self._get_buf, set_=False)
         self._native = _native_table(self.space, self._set_call, self._get_call)
+        if self._parked.any():
+            raise RuntimeError("robots came or went with discs parked")
+        self._parked = np.zeros(len(self._bodies), dtype=bool)
+        self._streak = np.zeros(len(self._bodies), dtype=np.int64)
+        self._shapes = np.array(
+            [0 if b is None else _address(next(iter(b.shapes))._shape) for b in self._bodies],
+            dtype=np.int64,
+        )
+        self._last = None
 
     def _get_positions(self) -> np.ndarray:
-        return self._get_call.view(self._advance(self._native, 0, False)).reshape(-1, 2)
+        self._last = self._get_call.view(self._advance(self._native, 0, False))
+        return self._last.reshape(-1, 2)
 
 
 def _hash_size(copies: int, mode: str) -> int:
@@ -391,9 +458,10 @@ def _address(cdata) -> int:
     return int(pb.ffi.cast("uintptr_t", cdata))
 
 
-# `_advance`'s table: what it calls, with what, and where pymunk's get buffer's pointer is
+# `_advance`'s and `_park`'s table: what they call, with what, and where pymunk's get buffer's
+# pointer is
 (_STEP, _EACH, _SPACE, _SET_FUNC, _SET_DATA, _SET_NUM, _SET_COUNT, _GET_FUNC, _GET_DATA,
- _GET_NUM, _GET_ARR) = range(11)  # fmt: skip
+ _GET_NUM, _GET_ARR, _ADD_SHAPE, _REMOVE_SHAPE) = range(13)  # fmt: skip
 
 
 def _native_table(space: pymunk.Space, set_call: _BatchCall, get_call: _BatchCall) -> np.ndarray:
@@ -413,14 +481,15 @@ def _native_table(space: pymunk.Space, set_call: _BatchCall, get_call: _BatchCal
             _address(ffi.addressof(lib, "cpSpaceStep")),
             _address(ffi.addressof(lib, "cpSpaceEachBody")), _address(space._space), set_func,
             set_data, set_array + num, set_count, get_func, get_data, get_array + num,
-            get_array + arr,
+            get_array + arr, _address(ffi.addressof(lib, "cpSpaceAddShape")),
+            _address(ffi.addressof(lib, "cpSpaceRemoveShape")),
         ],
         dtype=np.int64,
     )  # fmt: skip
 
 
 # swarm_protocol.native's intrinsics, which `kernel` puts here when `_advance` is compiled
-call_p_f8 = call_ppp = store_i32 = load_i64 = None
+call_p_f8 = call_pp = call_ppp = store_i32 = load_i64 = None
 
 
 @kernel("i8(i8[::1], i8, b1)", intrinsics=("call_p_f8", "call_ppp", "store_i32", "load_i64"))
@@ -438,3 +507,57 @@ def _advance(table, steps, set_velocities):
     store_i32(table[_GET_NUM], 0)  # the get iterator appends to the array
     call_ppp(each, space, table[_GET_FUNC], table[_GET_DATA])
     return load_i64(table[_GET_ARR])
+
+
+def _clearance_grid(arena: Arena, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell of side `cell` over the arena (and two cells around it), a lower bound of the
+    distance from any point of the cell to the nearest wall: the distance from the cell's
+    centre, less half its diagonal. Returns the grid (x cells, y cells) and its frame
+    (x0, y0, 1 / cell): the cell of local point p is floor((p - (x0, y0)) / cell)."""
+    x0, y0, x1, y1 = arena.bounds
+    pad = 2 * cell
+    nx, ny = math.ceil((x1 - x0 + 2 * pad) / cell), math.ceil((y1 - y0 + 2 * pad) / cell)
+    cx = x0 - pad + (np.arange(nx) + 0.5) * cell
+    cy = y0 - pad + (np.arange(ny) + 0.5) * cell
+    px, py = np.meshgrid(cx, cy, indexing="ij")
+    nearest = np.full((nx, ny), np.inf)
+    for ax, ay, bx, by in arena.walls:
+        dx, dy = bx - ax, by - ay
+        t = np.clip(((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+        nearest = np.minimum(nearest, np.hypot(px - (ax + t * dx), py - (ay + t * dy)))
+    grid = np.ascontiguousarray(nearest - cell * math.sqrt(0.5))
+    return grid, np.array([x0 - pad, y0 - pad, 1.0 / cell])
+
+
+@kernel(
+    "i8(i8[::1], f8[::1], i8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8, i8, i8[::1],"
+    " b1[::1], i8[::1])",
+    intrinsics=("call_pp",),
+)
+def _park(table, native, order, offsets, velocity, clearance, frame, reach, needed, streak,
+          parked, shapes):  # fmt: skip
+    """Park the discs of robots that cannot touch a wall this control step and could not in
+    the `needed` steps before; put back the others' (`table`: `_native_table`; `native`:
+    pymunk's positions now, in its body order, as `velocity`). A robot cannot touch a wall if
+    its cell's clearance exceeds `reach` (its radius) plus its speed. Returns how many robots
+    are parked for this step."""
+    space, count = table[_SPACE], 0
+    nx, ny = clearance.shape
+    for k in range(order.shape[0]):
+        i = order[k]
+        vx, vy = velocity[2 * k], velocity[2 * k + 1]
+        fx = (native[2 * k] - offsets[i, 0] - frame[0]) * frame[2]
+        fy = (native[2 * k + 1] - offsets[i, 1] - frame[1]) * frame[2]
+        far = False
+        if fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny:  # NaN is never inside
+            far = clearance[int(fx), int(fy)] > reach + np.sqrt(vx * vx + vy * vy)
+        if far and streak[i] >= needed:
+            if not parked[i]:
+                call_pp(table[_REMOVE_SHAPE], space, shapes[i])
+                parked[i] = True
+            count += 1
+        elif parked[i]:
+            call_pp(table[_ADD_SHAPE], space, shapes[i])
+            parked[i] = False
+        streak[i] = streak[i] + 1 if far else 0
+    return count

@@ -344,3 +344,56 @@ def test_stop_on_contact_between_robots_in_a_shared_arena():
     gap = np.linalg.norm(res.xy[0] - res.xy[1])
     assert 2 * R <= gap < 2 * R + 2.0  # each stops short of the other, not sliding past
     assert res.xy[0, 1] == 30.0 and res.xy[1, 1] == 30.0
+
+
+def _parking_run(park, arena_name, seed, steps=1500, n=24):
+    """Robots at full speed in and out of contact, some reset and one removed and re-added on
+    the way: their positions each step, and how many robot-steps were parked."""
+    from world_server.physics import PhysicsConfig
+
+    world = World(arena_name, mode="isolated", physics=PhysicsConfig())
+    world.physics.park = park
+    world.add_robots(n)
+    commands = _full_speed_commands(np.random.default_rng(seed), steps, n)
+    commands[:, ::2, 0] *= 0.5  # half of them slower: parked with more room to spare
+    traj = []
+    for t, cmd in enumerate(commands):
+        traj.append(world.step(cmd).xy.copy())
+        if t % 400 == 399:
+            world.reset(list(range(t % 3, n, 3)))
+        if t == 700:
+            world.remove_robot(5)
+        if t == 900:
+            world.add_robot(index=5)
+    return np.array(traj), world.physics.parked_steps
+
+
+@pytest.mark.parametrize("arena_name, seed", [("hard", 1), ("medium", 2)])
+def test_parked_robots_move_bit_for_bit_as_robots_pymunk_steps(arena_name, seed):
+    """Parking (a disc out of pymunk's space while its robot cannot touch a wall) changes no
+    position by one bit, through contacts, resets and robots removed and added; and it parks
+    a good share of the robot-steps, so the comparison means something."""
+    want, none = _parking_run(False, arena_name, seed)
+    got, parked = _parking_run(True, arena_name, seed)
+    assert none == 0
+    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    moving = np.isfinite(want[:, :, 0]).sum()
+    assert 0.2 < parked / moving < 0.95
+    touching = _wall_overlap(load_arena(arena_name), want[np.isfinite(want[:, :, 0])]) > -SLOP
+    assert touching.mean() > 0.1  # and many robot-steps in contact, the rest of the time
+
+
+@pytest.mark.parametrize("arena_name", ["medium", "hard"])
+def test_a_cells_clearance_never_exceeds_the_distance_of_its_points_to_the_walls(arena_name):
+    """Every cell of the grid, at 25 points from its corner to (almost) its far corner: the
+    bound that parks a robot is never more than the true distance to the nearest wall."""
+    from world_server.physics import _clearance_grid
+
+    arena = load_arena(arena_name)
+    grid, (x0, y0, inv) = _clearance_grid(arena, 1.0)
+    ix, iy = np.meshgrid(np.arange(grid.shape[0]), np.arange(grid.shape[1]), indexing="ij")
+    for fx in (0.0, 0.25, 0.5, 0.75, 0.999):
+        for fy in (0.0, 0.25, 0.5, 0.75, 0.999):
+            xy = np.column_stack([x0 + (ix.ravel() + fx) / inv, y0 + (iy.ravel() + fy) / inv])
+            distance = R - _wall_overlap(arena, xy)
+            assert (grid.ravel() <= distance + 1e-9).all(), (fx, fy)
