@@ -40,7 +40,8 @@ overlapping discs): without its disc it skips the broad phase, which is most of 
 spends on it. "Cannot touch" is a bound: the wall clearance of its grid cell (a lower bound of
 the distance from any point of the cell to the nearest wall, `_clearance_grid`) exceeds its
 radius plus the distance it moves. In the hard maze about 60% of the pipeline's robot-steps
-are parked. A shared arena parks nobody (robots touch each other).
+are parked. A shared arena parks nobody (robots touch each other), nor a space of fewer than
+`_PARK_FROM_ROBOTS` robots.
 """
 
 from __future__ import annotations
@@ -60,6 +61,9 @@ _MARGIN_UNITS = 64.0
 PARK = True  # isolated arenas park robots far from every wall (`Physics(park=...)` overrides)
 _CLEARANCE_CELL_UNITS = 1.0
 _REACH_SLACK_UNITS = 1e-3  # over the bound's own rounding (coordinates resolve to 2**-32)
+# below this many robots in a space the parking kernel's call costs more than it saves
+# (`bench_world`, isolated, one core, 2026-12-18: -10% at N = 1, -2 to -5% at 4, +8% at 8)
+_PARK_FROM_ROBOTS = 8
 
 
 class Physics:
@@ -268,7 +272,7 @@ class Physics:
             self._touched = False
             where = self._advance(self._native, steps - 1, False)
         else:
-            if self.park and self._last is not None:
+            if self.park and self._last is not None and len(self._order) >= _PARK_FROM_ROBOTS:
                 self.parked_steps += self._park(
                     self._native, self._last, self._order, self._offsets, self._vel,
                     self._clearance, self._frame, self.radius + _REACH_SLACK_UNITS,
