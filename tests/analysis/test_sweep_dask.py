@@ -33,16 +33,13 @@ def _wait_for_workers(address, count, timeout_s=60):
         return {pid: addr for addr, pid in client.run(os.getpid).items()}
 
 
-def _busy_worker(address, pids):
-    """The pid of a worker that is running a task now (None if none is)."""
+def _busy_workers(address, pids):
+    """The pids of the workers that the scheduler sees running a task now."""
     from dask.distributed import Client
 
     with Client(address, timeout="30s") as client:
         processing = client.processing()
-    for addr, keys in processing.items():
-        if keys and addr in pids.values():
-            return next(pid for pid, a in pids.items() if a == addr)
-    return None
+    return {pid for pid, addr in pids.items() if processing.get(addr)}
 
 
 def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(swept, tmp_path):
@@ -78,11 +75,21 @@ def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker(swept, tmp_path):
         procs.append(sweep)
         deadline = time.monotonic() + 300
         victim = None
-        while time.monotonic() < deadline and victim is None:
+        while time.monotonic() < deadline and victim is None and sweep.poll() is None:
             if list(out.glob("*/*/*/run-*/state-*.bin")):
-                victim = _busy_worker(address, workers)
-            time.sleep(0.05)
-        assert victim is not None, "no worker ever ran a task"
+                busy = min(_busy_workers(address, workers), default=None)
+                if busy is not None:
+                    # frozen, then asked again once what it sent before the freeze has
+                    # arrived: still processing, so the kill lands mid-task, however fast
+                    # the machine (a task that ended meanwhile: let it go on, try again)
+                    os.kill(busy, signal.SIGSTOP)
+                    time.sleep(0.5)
+                    if busy in _busy_workers(address, workers):
+                        victim = busy
+                    else:
+                        os.kill(busy, signal.SIGCONT)
+            time.sleep(0.01)
+        assert victim is not None, "no worker was ever caught running a task"
         os.kill(victim, signal.SIGKILL)  # mid-task: its runs have checkpoints, not all
         _, err = sweep.communicate(timeout=600)
         assert sweep.returncode == 0, err
