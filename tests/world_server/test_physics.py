@@ -346,12 +346,12 @@ def test_stop_on_contact_between_robots_in_a_shared_arena():
     assert res.xy[0, 1] == 30.0 and res.xy[1, 1] == 30.0
 
 
-def _parking_run(park, arena_name, seed, steps=1500, n=24):
+def _parking_run(park, arena_name, seed, contact="slide", steps=1500, n=24):
     """Robots at full speed in and out of contact, some reset and one removed and re-added on
     the way: their positions each step, and how many robot-steps were parked."""
     from world_server.physics import PhysicsConfig
 
-    world = World(arena_name, mode="isolated", physics=PhysicsConfig())
+    world = World(arena_name, mode="isolated", physics=PhysicsConfig(contact=contact))
     world.physics.park = park
     world.add_robots(n)
     commands = _full_speed_commands(np.random.default_rng(seed), steps, n)
@@ -368,19 +368,22 @@ def _parking_run(park, arena_name, seed, steps=1500, n=24):
     return np.array(traj), world.physics.parked_steps
 
 
-@pytest.mark.parametrize("arena_name, seed", [("hard", 1), ("medium", 2)])
-def test_parked_robots_move_bit_for_bit_as_robots_pymunk_steps(arena_name, seed):
+@pytest.mark.parametrize(
+    "arena_name, seed, contact", [("hard", 1, "slide"), ("medium", 2, "slide"), ("hard", 3, "stop")]
+)
+def test_parked_robots_move_bit_for_bit_as_robots_pymunk_steps(arena_name, seed, contact):
     """Parking (a disc out of pymunk's space while its robot cannot touch a wall) changes no
     position by one bit, through contacts, resets and robots removed and added; and it parks
     a good share of the robot-steps, so the comparison means something."""
-    want, none = _parking_run(False, arena_name, seed)
-    got, parked = _parking_run(True, arena_name, seed)
+    want, none = _parking_run(False, arena_name, seed, contact)
+    got, parked = _parking_run(True, arena_name, seed, contact)
     assert none == 0
     assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
     moving = np.isfinite(want[:, :, 0]).sum()
     assert 0.2 < parked / moving < 0.95
-    touching = _wall_overlap(load_arena(arena_name), want[np.isfinite(want[:, :, 0])]) > -SLOP
-    assert touching.mean() > 0.1  # and many robot-steps in contact, the rest of the time
+    # and many robot-steps at a wall (within a unit: a stopping robot stops short of it)
+    near = _wall_overlap(load_arena(arena_name), want[np.isfinite(want[:, :, 0])]) > -1.0
+    assert near.mean() > 0.1
 
 
 @pytest.mark.parametrize("arena_name", ["medium", "hard"])
