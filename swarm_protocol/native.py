@@ -43,22 +43,27 @@ def call_p_f8(typingctx, function, pointer, value):
     return types.void(types.int64, types.int64, types.float64), codegen
 
 
-@intrinsic
-def call_pp(typingctx, function, a, b):
-    """``function(a, b)``: a ``(*)(void *, void *)`` at `function`; what it returns (if
+def _call_pointers(count: int):
+    """The code of a call to a ``(*)(void *, ...)`` of `count` pointers; what it returns (if
     anything) is dropped."""
-    if (function, a, b) != (types.int64,) * 3:
-        return None
 
     def codegen(context, builder, signature, args):
         fn, *pointers = args
-        fnty = ir.FunctionType(ir.VoidType(), [_VOID_P] * 2)
+        fnty = ir.FunctionType(ir.VoidType(), [_VOID_P] * count)
         builder.call(
             builder.inttoptr(fn, fnty.as_pointer()), [_pointer(builder, p) for p in pointers]
         )
         return context.get_dummy_value()
 
-    return types.void(types.int64, types.int64, types.int64), codegen
+    return codegen
+
+
+@intrinsic
+def call_pp(typingctx, function, a, b):
+    """``function(a, b)``: a ``(*)(void *, void *)`` at `function`."""
+    if (function, a, b) != (types.int64,) * 3:
+        return None
+    return types.void(types.int64, types.int64, types.int64), _call_pointers(2)
 
 
 @intrinsic
@@ -66,16 +71,7 @@ def call_ppp(typingctx, function, a, b, c):
     """``function(a, b, c)``: a ``void (*)(void *, void *, void *)`` at `function`."""
     if (function, a, b, c) != (types.int64,) * 4:
         return None
-
-    def codegen(context, builder, signature, args):
-        fn, *pointers = args
-        fnty = ir.FunctionType(ir.VoidType(), [_VOID_P] * 3)
-        builder.call(
-            builder.inttoptr(fn, fnty.as_pointer()), [_pointer(builder, p) for p in pointers]
-        )
-        return context.get_dummy_value()
-
-    return types.void(types.int64, types.int64, types.int64, types.int64), codegen
+    return types.void(types.int64, types.int64, types.int64, types.int64), _call_pointers(3)
 
 
 @intrinsic

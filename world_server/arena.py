@@ -214,6 +214,15 @@ def _join_end(w: np.ndarray, i: int, end: int, tol: float, *, snap: bool) -> Non
         w[i, 2 * end : 2 * end + 2] = ends[np.argmin(d)]
 
 
+def wall_gaps(points: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """The distance (M, W) from each point (M, 2) to each wall (W, 4: x1, y1, x2, y2)."""
+    a = walls[:, :2]
+    e = walls[:, 2:] - a
+    rel = points[:, None, :] - a[None]
+    t = np.clip(np.einsum("mwk,wk->mw", rel, e) / np.einsum("wk,wk->w", e, e), 0, 1)
+    return np.linalg.norm(rel - t[..., None] * e[None], axis=-1)
+
+
 def _distance_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     e = b - a
     t = np.clip(np.einsum("ij,ij->i", p - a, e) / np.einsum("ij,ij->i", e, e), 0.0, 1.0)

@@ -53,16 +53,16 @@ import pymunk
 import pymunk.batch as pb
 
 from swarm_protocol.compiled import kernel
-from world_server.arena import Arena
+from world_server.arena import Arena, wall_gaps
 from world_server.config import Mode, PhysicsConfig
 
 _BINADE = 2.0**20  # every coordinate pymunk sees lies in [2**20, 2**21)
 _MARGIN_UNITS = 64.0
-PARK = True  # isolated arenas park robots far from every wall (`Physics(park=...)` overrides)
+PARK = True  # isolated arenas park robots far from every wall (`Physics.park` turns it off)
 _CLEARANCE_CELL_UNITS = 1.0
 _REACH_SLACK_UNITS = 1e-3  # over the bound's own rounding (coordinates resolve to 2**-32)
 # below this many robots in a space the parking kernel's call costs more than it saves
-# (`bench_world`, isolated, one core, 2026-12-18: -10% at N = 1, -2 to -5% at 4, +8% at 8)
+# (`bench_world`, isolated, one core, 2026-12-18: -10% at N = 1, -2 to -6% at 4, +8% at 8)
 _PARK_FROM_ROBOTS = 8
 
 
@@ -70,13 +70,7 @@ class Physics:
     """Robots as pymunk discs. Robots are addressed by index ``0 .. capacity-1``."""
 
     def __init__(
-        self,
-        arena: Arena,
-        radius_units: float,
-        *,
-        mode: Mode,
-        config: PhysicsConfig | None = None,
-        park: bool | None = None,
+        self, arena: Arena, radius_units: float, *, mode: Mode, config: PhysicsConfig | None = None
     ) -> None:
         if mode not in ("isolated", "shared"):
             raise ValueError(f"mode must be 'isolated' or 'shared', got {mode!r}")
@@ -121,8 +115,9 @@ class Physics:
         # parking (see the module's docstring): per robot index, its disc out of the space, how
         # many control steps in a row it has been out of reach, its cpShape; pymunk's positions
         # after the last step (native order), None after robots came or went
-        self.park = mode == "isolated" and (PARK if park is None else bool(park))
+        self.park = mode == "isolated" and PARK
         self.parked_steps = 0  # robot-steps parked so far (benchmarks, tests)
+        self._parked_now = 0  # discs out of the space now
         if self.park:
             self._clearance, self._frame = _clearance_grid(arena, _CLEARANCE_CELL_UNITS)
             self._park = _park()
@@ -273,25 +268,26 @@ class Physics:
             where = self._advance(self._native, steps - 1, False)
         else:
             if self.park and self._last is not None and len(self._order) >= _PARK_FROM_ROBOTS:
-                self.parked_steps += self._park(
+                self._parked_now = self._park(
                     self._native, self._last, self._order, self._offsets, self._vel,
                     self._clearance, self._frame, self.radius + _REACH_SLACK_UNITS,
                     self._needed, self._streak, self._parked, self._shapes,
                 )  # fmt: skip
+                self.parked_steps += self._parked_now
             where = self._advance(self._native, steps, True)
         self._last = self._get_call.view(where)
         return self._last
 
     def _unpark_all(self) -> None:
-        """Every parked disc back in the space, every streak from zero: before pymunk's own
-        calls add or remove anything (they must find the space as they left it)."""
-        self._last = None
-        self._streak[:] = 0
-        if self._parked.any():
+        """Every parked disc back in the space, before pymunk's own calls add or remove anything
+        (they must find the space as they left it). Streaks start again at `_reorder`, which
+        follows every such change."""
+        if self._parked_now:
             space = self.space._space
             for idx in np.flatnonzero(self._parked):
                 pb.lib.cpSpaceAddShape(space, next(iter(self._bodies[idx].shapes))._shape)
             self._parked[:] = False
+            self._parked_now = 0
 
     # -- internals ----------------------------------------------------------------------
     def _spawn(self, idx: int, xy: np.ndarray | tuple[float, float]) -> None:
@@ -395,7 +391,7 @@ class Physics:
         self._set_call = _BatchCall(pb.BodyFields.VELOCITY, self._vel_buf, set_=True)
         self._get_call = _BatchCall(pb.BodyFields.POSITION, self._get_buf, set_=False)
         self._native = _native_table(self.space, self._set_call, self._get_call)
-        if self._parked.any():
+        if self._parked_now:
             raise RuntimeError("robots came or went with discs parked")
         self._parked = np.zeros(len(self._bodies), dtype=bool)
         self._streak = np.zeros(len(self._bodies), dtype=np.int64)
@@ -523,13 +519,9 @@ def _clearance_grid(arena: Arena, cell: float) -> tuple[np.ndarray, np.ndarray]:
     nx, ny = math.ceil((x1 - x0 + 2 * pad) / cell), math.ceil((y1 - y0 + 2 * pad) / cell)
     cx = x0 - pad + (np.arange(nx) + 0.5) * cell
     cy = y0 - pad + (np.arange(ny) + 0.5) * cell
-    px, py = np.meshgrid(cx, cy, indexing="ij")
-    nearest = np.full((nx, ny), np.inf)
-    for ax, ay, bx, by in arena.walls:
-        dx, dy = bx - ax, by - ay
-        t = np.clip(((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
-        nearest = np.minimum(nearest, np.hypot(px - (ax + t * dx), py - (ay + t * dy)))
-    grid = np.ascontiguousarray(nearest - cell * math.sqrt(0.5))
+    centres = np.stack(np.meshgrid(cx, cy, indexing="ij"), axis=-1).reshape(-1, 2)
+    nearest = wall_gaps(centres, arena.walls).min(axis=1).reshape(nx, ny)
+    grid = nearest - cell * math.sqrt(0.5)
     return grid, np.array([x0 - pad, y0 - pad, 1.0 / cell])
 
 

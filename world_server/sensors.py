@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_protocol.compiled import kernel
+from world_server.arena import wall_gaps
 
 N_RAYS = 8
 
@@ -119,10 +120,7 @@ class WallIndex:
         cx = self.x0 + (np.arange(self.cols) + 0.5) * cell_units
         cy = self.y0 + (np.arange(self.rows) + 0.5) * cell_units
         centres = np.stack(np.meshgrid(cx, cy), axis=-1).reshape(-1, 2)
-        rel = centres[:, None, :] - w[None, :, :2]
-        e = np.stack([ex, ey], axis=1)
-        t = np.clip(np.einsum("cwk,wk->cw", rel, e) / np.einsum("wk,wk->w", e, e), 0, 1)
-        gap = np.linalg.norm(rel - t[..., None] * e[None], axis=-1)
+        gap = wall_gaps(centres, w)
         near = gap <= reach_units + cell_units * np.sqrt(0.5) + 1e-6
         lists = [np.flatnonzero(row) if row.any() else np.array([n]) for row in near]
         self.counts = np.array([len(x) for x in lists], dtype=np.int64)

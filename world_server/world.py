@@ -27,7 +27,7 @@ import numpy as np
 
 from swarm_protocol.compiled import kernel
 from swarm_protocol.robot import RobotConfig
-from world_server.arena import Arena, load_arena
+from world_server.arena import Arena, load_arena, wall_gaps
 from world_server.config import Mode, PhysicsConfig, WorldConfig
 from world_server.physics import Physics
 from world_server.sensors import RayLayout, SensorConfig, WallIndex, cast_constants, cast_rays
@@ -361,11 +361,7 @@ def start_layout(arena: Arena, radius_units: float, clearance_units: float = 1.0
     ).reshape(-1, 2)
     pts = pts[(pts[:, 0] > x0) & (pts[:, 0] < x1) & (pts[:, 1] > y0) & (pts[:, 1] < y1)]
     pts = pts[arena.contains(pts)]
-    a, b = arena.walls[:, :2], arena.walls[:, 2:]
-    e = b - a
-    rel = pts[:, None, :] - a[None]
-    t = np.clip(np.einsum("mwk,wk->mw", rel, e) / np.einsum("wk,wk->w", e, e), 0, 1)
-    gap = np.linalg.norm(rel - t[..., None] * e[None], axis=-1).min(axis=1)
+    gap = wall_gaps(pts, arena.walls).min(axis=1)
     pts = pts[gap >= radius_units + clearance_units]
     order = np.lexsort((pts[:, 0], pts[:, 1], np.hypot(pts[:, 0] - sx, pts[:, 1] - sy)))
     start = np.array([[sx, sy]])
