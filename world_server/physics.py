@@ -111,18 +111,19 @@ class Physics:
         self._active = self._active_mask = np.zeros(0, dtype=bool)
         self._stale = False  # robots came or went: native order and buffers to rebuild
         self._touched = True  # bodies or shapes added or removed since the last step
-        self._advance = _advance()  # compiled (or loaded) now, before the first tick
+        # compiled (or loaded) now, before the first tick
+        self._advance, self._step = _advance(), _step()
         # parking (see the module's docstring): per robot index, its disc out of the space, how
         # many control steps in a row it has been out of reach, its cpShape; pymunk's positions
         # after the last step (native order), None after robots came or went
         self.park = mode == "isolated" and PARK
         self.parked_steps = 0  # robot-steps parked so far (benchmarks, tests)
         self._parked_now = 0  # discs out of the space now
+        self._clearance, self._frame = np.zeros((0, 0)), np.zeros(3)
+        # steps out of reach before parking: the contacts pymunk keeps have expired
+        self._needed = math.ceil(self.space.collision_persistence / (1 + self._settle_steps))
         if self.park:
             self._clearance, self._frame = _clearance_grid(arena, _CLEARANCE_CELL_UNITS)
-            self._park = _park()
-            # steps out of reach before parking: the contacts pymunk keeps have expired
-            self._needed = math.ceil(self.space.collision_persistence / (1 + self._settle_steps))
         self._parked = np.zeros(0, dtype=bool)
         self._streak = np.zeros(0, dtype=np.int64)
         self._shapes = np.zeros(0, dtype=np.int64)
@@ -260,21 +261,47 @@ class Physics:
         """
         if self._stale:
             self.sync()
-        steps = 1 + self._settle_steps
-        if self._touched:  # pymunk's bookkeeping: new bodies' checks, removed shapes released
+        if not self.ready:  # pymunk's bookkeeping: new bodies' checks, removed shapes released
+            steps = 1 + self._settle_steps
             self._advance(self._native, 0, True)  # the velocities only
             self.space.step(1.0)
             self._touched = False
-            where = self._advance(self._native, steps - 1, False)
-        else:
-            if self.park and self._last is not None and len(self._order) >= _PARK_FROM_ROBOTS:
-                self._parked_now = self._park(
-                    self._native, self._last, self._order, self._offsets, self._vel,
-                    self._clearance, self._frame, self.radius + _REACH_SLACK_UNITS,
-                    self._needed, self._streak, self._parked, self._shapes,
-                )  # fmt: skip
-                self.parked_steps += self._parked_now
-            where = self._advance(self._native, steps, True)
+            self._last = self._get_call.view(self._advance(self._native, steps - 1, False))
+            return self._last
+        args = self.step_args()
+        return self.stepped(*self._step(*args), args[-3])
+
+    # -- the compiled step: `advance` when nothing came or went, in one kernel that a larger
+    # one can call (`World.step`, the in-process runner's stretches of ticks)
+    @property
+    def ready(self) -> bool:
+        """Whether the next `advance` is `_step` alone: nothing added, removed or placed since
+        the last step (pymunk's own step does the bookkeeping of such changes), and pymunk's
+        positions after it known."""
+        return not self._stale and not self._touched and self._last is not None
+
+    def step_args(self) -> tuple:
+        """`_step`'s arguments for the next step (when `ready`): the native table, pymunk's
+        positions now (the array its positions after the step will be in, unless pymunk's
+        buffer moves: its address is the last but two), whether to park, and the parking
+        state."""
+        park = self.park and len(self._order) >= _PARK_FROM_ROBOTS
+        last = self._last
+        return (
+            self._native, last, self._order, self._offsets, self._vel, self._clearance,
+            self._frame, self.radius + _REACH_SLACK_UNITS, self._needed, self._streak,
+            self._parked, self._shapes, park, self._get_call.where, 1 + self._settle_steps,
+        )  # fmt: skip
+
+    def stepped(
+        self, parked: int, where: int, park: bool, parked_steps: int | None = None
+    ) -> np.ndarray:
+        """After `_step` (with `park`, which parked `parked` discs, and `parked_steps`
+        robot-steps in all if it stepped more than once; pymunk's buffer now at `where`):
+        pymunk's positions, in its body order (as `advance`)."""
+        if park:
+            self._parked_now = parked
+            self.parked_steps += parked if parked_steps is None else parked_steps
         self._last = self._get_call.view(where)
         return self._last
 
@@ -444,6 +471,11 @@ class _BatchCall:
             _address(self._func), _address(self._data), _address(self._array), self._num
         )  # fmt: skip
 
+    @property
+    def where(self) -> int:
+        """The address of the last `view`'s values."""
+        return self._where
+
     def view(self, where: int) -> np.ndarray:
         """A get's values, pymunk's buffer being at address `where` now."""
         array = self._array
@@ -557,3 +589,27 @@ def _park(table, native, order, offsets, velocity, clearance, frame, reach, need
             parked[i] = False
         streak[i] = streak[i] + 1 if far else 0
     return count
+
+
+# the compiled callees, which `kernel` puts here when `_step` is compiled
+park_discs = native_steps = None
+
+
+@kernel(
+    "UniTuple(i8, 2)(i8[::1], f8[::1], i8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8, i8,"
+    " i8[::1], b1[::1], i8[::1], b1, i8, i8)",
+    calls={"park_discs": _park, "native_steps": _advance},
+)
+def _step(table, native, order, offsets, velocity, clearance, frame, reach, needed, streak,
+          parked, shapes, park, where, steps):  # fmt: skip
+    """One step of `Physics.advance` when nothing came or went (`Physics.step_args`): the
+    discs parked (with `park`), the velocities set, `steps` steps, the positions got. Returns
+    (how many robots are parked, where pymunk's positions are now: `native`'s address
+    `where`, unless its buffer moved)."""
+    count = 0
+    if park:
+        count = park_discs(
+            table, native, order, offsets, velocity, clearance, frame, reach, needed, streak,
+            parked, shapes,
+        )  # fmt: skip
+    return count, native_steps(table, steps, True)

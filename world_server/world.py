@@ -30,7 +30,15 @@ from swarm_protocol.robot import RobotConfig
 from world_server.arena import Arena, load_arena, wall_gaps
 from world_server.config import Mode, PhysicsConfig, WorldConfig
 from world_server.physics import Physics
-from world_server.sensors import RayLayout, SensorConfig, WallIndex, cast_constants, cast_rays
+from world_server.physics import _step as _physics_step
+from world_server.sensors import (
+    RayLayout,
+    SensorConfig,
+    WallIndex,
+    _cast_kernel,
+    cast_constants,
+    cast_rays,
+)
 
 _RAD = np.pi / 180.0
 _TWO_PI = 2.0 * np.pi
@@ -83,7 +91,7 @@ class World:
         self._heading_vec = np.zeros((0, 2))
         self._trans = np.zeros(0)
         # compiled (or loaded) now, before the first tick
-        self._before, self._after = _before(), self.walls.kernel
+        self._before, self._after, self._step = _before(), self.walls.kernel, _step()
         self._stop = _stop_on_contact() if self.physics.config.contact == "stop" else None
         self._cast_args: tuple | None = None
 
@@ -201,10 +209,12 @@ class World:
     def step(self, commands: np.ndarray) -> StepResult:
         """Apply `commands` (N, 2) = (translation units/step, rotation deg/step) to every robot.
 
-        Two compiled loops around pymunk's step: `_before` (steps 1-2 and the velocities) and
-        the ray cast (`sensors`), which first takes pymunk's positions (step 4). The arrays of
-        the result are the step's own (a later step, reset or placement leaves them as they
-        are).
+        Compiled loops around pymunk's step: `_before` (steps 1-2 and the velocities) and the
+        ray cast (`sensors`), which first takes pymunk's positions (step 4). When nothing came,
+        went or was placed since the last step (``physics.ready``) they and pymunk's step are
+        one kernel, `_step`; else pymunk's own step does its bookkeeping between them. The
+        arrays of the result are the step's own (a later step, reset or placement leaves them
+        as they are).
         """
         n = self.capacity
         phys = self.physics
@@ -213,27 +223,54 @@ class World:
             cmd = np.ascontiguousarray(commands, dtype=np.float64)
         cmd = cmd.reshape(n, 2)
         phys.sync()
-        active, order = phys.active_mask, phys.order_array
         heading, rot = np.empty(n), np.empty(n)
-        vec = self._heading_vec
-        self._before(
-            cmd, self._limits, active, self.heading_rad, heading, vec, rot, self._trans,
-            phys.velocity_array, order,
-        )  # fmt: skip
-        if self._stop is not None:
-            _, params, index, flat, geometry = self._cast_constants
-            self._stop(
-                self.xy, vec, self._trans, active, phys.velocity_array, order,
-                self.robot.radius_units, self.mode == "shared", params, index, flat, geometry,
-            )  # fmt: skip
-        native = phys.advance()
         xy, achieved, readings = np.empty((n, 2)), np.empty(n), np.empty((n, 8))
-        self._after(
-            native, order, phys.offsets, self.xy, xy, vec, achieved, active,
-            *self._cast_constants, readings,
-        )  # fmt: skip
+        if phys.ready:  # the whole step in one kernel
+            args = self.step_args(cmd, heading, rot, xy, achieved, readings)
+            parked, where = self._step(*args)
+            if where != args[-2]:  # pymunk's buffer moved: the cast is left to do
+                self._after(
+                    phys.stepped(parked, where, args[-3]), phys.order_array, phys.offsets,
+                    self.xy, xy, self._heading_vec, achieved, phys.active_mask,
+                    *self._cast_constants, readings,
+                )  # fmt: skip
+            else:
+                phys.stepped(parked, where, args[-3])
+        else:
+            self._before(
+                cmd, self._limits, phys.active_mask, self.heading_rad, heading,
+                self._heading_vec, rot, self._trans, phys.velocity_array, phys.order_array,
+            )  # fmt: skip
+            if self._stop is not None:
+                _, params, index, flat, geometry = self._cast_constants
+                self._stop(
+                    self.xy, self._heading_vec, self._trans, phys.active_mask,
+                    phys.velocity_array, phys.order_array, self.robot.radius_units,
+                    self.mode == "shared", params, index, flat, geometry,
+                )  # fmt: skip
+            native = phys.advance()
+            self._after(
+                native, phys.order_array, phys.offsets, self.xy, xy, self._heading_vec,
+                achieved, phys.active_mask, *self._cast_constants, readings,
+            )  # fmt: skip
         self.xy, self.heading_rad = xy, heading
         return StepResult(readings, achieved, rot, xy, heading)
+
+    def step_args(
+        self, commands: np.ndarray, heading: np.ndarray, rot: np.ndarray, xy: np.ndarray,
+        achieved: np.ndarray, readings: np.ndarray,
+    ) -> tuple:  # fmt: skip
+        """`_step`'s arguments for a step of `commands` (C-contiguous float64 (N, 2)) into the
+        arrays given, when ``physics.ready``: what a larger kernel that steps the world calls
+        it with (the in-process runner's). From ``self.xy`` and ``self.heading_rad``."""
+        phys = self.physics
+        rays, params, index, flat, geometry = self._cast_constants
+        return (
+            commands, self._limits, phys.active_mask, self.heading_rad, heading,
+            self._heading_vec, rot, self._trans, self._stop is not None, self.xy, xy,
+            achieved, self.robot.radius_units, self.mode == "shared", rays, params, index,
+            flat, geometry, readings, *phys.step_args(),
+        )  # fmt: skip
 
     @property
     def heading_vec(self) -> np.ndarray:
@@ -366,3 +403,44 @@ def start_layout(arena: Arena, radius_units: float, clearance_units: float = 1.0
     order = np.lexsort((pts[:, 0], pts[:, 1], np.hypot(pts[:, 0] - sx, pts[:, 1] - sy)))
     start = np.array([[sx, sy]])
     return np.concatenate([start, pts[order][1:]]) if len(pts) else start
+
+
+# the compiled callees, which `kernel` puts here when `_step` is compiled
+before = stop_on_contact = cast = physics_step = None
+
+
+@kernel(
+    "UniTuple(i8, 2)(f8[:, ::1], f8[::1], b1[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1],"
+    " b1, f8[:, ::1], f8[:, ::1], f8[::1], f8, b1, f8[:, ::1], f8[:, ::1], i8[:, ::1], i8[::1],"
+    " f8[::1], f8[:, ::1], i8[::1], f8[::1], i8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1],"
+    " f8, i8, i8[::1], b1[::1], i8[::1], b1, i8, i8)",
+    calls={
+        "before": _before, "stop_on_contact": _stop_on_contact, "cast": _cast_kernel,
+        "physics_step": _physics_step,
+    },
+)  # fmt: skip
+def _step(
+    commands, limits, active, heading_in, heading, vec, rot, trans, stop, xy_in, xy, achieved,
+    radius, shared, rays, params, index, flat, geometry, readings, table, native, order,
+    offsets, velocity, clearance, frame, reach, needed, streak, parked, shapes, park, where,
+    steps,
+):  # fmt: skip
+    """`World.step` in one kernel (`World.step_args`): steps 1-2 and the velocities
+    (`_before`), the stop-on-contact model (with `stop`), pymunk's step (`physics._step`),
+    then the positions and the ray cast (`sensors`), into `xy`, `achieved` and `readings`,
+    unless pymunk's buffer moved (the second value returned is not `where`: the caller casts).
+    Returns (how many robots were parked, where pymunk's positions are)."""
+    before(commands, limits, active, heading_in, heading, vec, rot, trans, velocity, order)
+    if stop:
+        stop_on_contact(
+            xy_in, vec, trans, active, velocity, order, radius, shared, params, index, flat,
+            geometry,
+        )  # fmt: skip
+    count, now = physics_step(
+        table, native, order, offsets, velocity, clearance, frame, reach, needed, streak,
+        parked, shapes, park, where, steps,
+    )  # fmt: skip
+    if now == where:
+        cast(native, order, offsets, xy_in, xy, vec, achieved, active, rays, params, index,
+             flat, geometry, readings)  # fmt: skip
+    return count, now
