@@ -113,7 +113,7 @@ def patched() -> Iterator[None]:
     """`Physics.advance` of isolated worlds made in this process by `_resolve` instead of
     pymunk (`place` keeps both in step), until the block ends."""
     cls = _physics.Physics
-    advance, place = cls.advance, cls.place
+    advance, place, ready = cls.advance, cls.place, cls.ready
 
     def _state(self) -> _Contacts:
         got = self.__dict__.get("_contacts")
@@ -141,11 +141,14 @@ def patched() -> Iterator[None]:
         np.add(got.xy, self.offsets[:n], out=got.shifted)
         return np.take(got.shifted, order, axis=0, out=got.native).ravel()
 
-    cls.advance, cls.place = new_advance, new_place
+    # never `ready`: a world's step and the runner's stretches (which call pymunk from their
+    # kernels) take the path through `advance`
+    never = property(lambda self: False if self.mode == "isolated" else ready.fget(self))
+    cls.advance, cls.place, cls.ready = new_advance, new_place, never
     try:
         yield
     finally:
-        cls.advance, cls.place = advance, place
+        cls.advance, cls.place, cls.ready = advance, place, ready
 
 
 def _motion(rng: np.random.Generator, n: int, steps: int, speed: float) -> np.ndarray:

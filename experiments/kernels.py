@@ -27,6 +27,7 @@ KERNEL_MODULES = (
     "world_server.trace",
     "world_server.loop",
     *AGENT_KERNEL_MODULES,
+    "experiments.fused",
 )
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.config import ExperimentConfig
+from experiments.fused import FusedTicks
 from observer.results import Pairs, RunFiles, evaluation_row
 from observer.summary import Job
 from robot_agent.agent import AgentBatch, robot_seed
@@ -108,8 +109,11 @@ def run_arena(
             progress(jobs[row], done, done * steps)
     pairs = Pairs()
     try:
+        fused = FusedTicks(agent, loop, slots)
         sense = loop.sense(slots, ids, tick=loop.tick, position=True)
         while True:
+            if fused.run():  # the ticks up to the next evaluation's end, compiled
+                sense = loop.sense(slots, ids, tick=loop.tick, position=True)
             act, reports = agent.act(sense, copy=False)  # taken before the next act
             if reports:  # a recorded evaluation's sms come with its report
                 sms_of = {t.robot_id: t for t in agent.sms_traces}

@@ -281,6 +281,29 @@ class WorldLoop:
             self.commands[:] = 0.0
         return ended
 
+    def common(self, slots: np.ndarray, evaluation: np.ndarray) -> bool:
+        """Whether the next steps of the robots in `slots`, whose agent acts evaluations
+        `evaluation`, are common ones until an act of an evaluation's last step: no evaluation
+        or placement due, none just begun, every slot holding a robot, physics ``ready``. A
+        common step is `take_act` and `step` with nothing to end, reset or place: what a
+        compiled stretch of ticks makes (`experiments.fused`, then `stretched`)."""
+        if self.ends_due or self.place_due or self._began or not self._full or self._last_steps:
+            return False
+        opened = self.open_of[slots]
+        if np.any((evaluation > opened) & (opened >= 0)):  # `take_act` ends evaluations
+            return False
+        return self.world.physics.ready
+
+    def stretched(
+        self, ticks: int, xy: np.ndarray, heading: np.ndarray, readings: np.ndarray,
+        translation: np.ndarray, rotation: np.ndarray,
+    ) -> None:  # fmt: skip
+        """After `ticks` common steps made by a compiled stretch (`common`): the arrays of
+        the last one, as `step` keeps them."""
+        self.tick += ticks
+        self.world.xy, self.world.heading_rad = xy, heading
+        self.readings, self.trans, self.rot, self.stepped_xy = readings, translation, rotation, xy
+
     def sense(
         self,
         slots: np.ndarray,

@@ -33,12 +33,12 @@ def _run(robots=6, steps=200, seed=3):
 
 
 def test_a_patched_world_moves_as_pymunk_moves_it_and_the_patch_goes_away():
-    advance, place = Physics.advance, Physics.place
+    advance, place, ready = Physics.advance, Physics.place, Physics.ready
     _, reference = _run()
     with patched():
         world, seen = _run()
         bodies = world.physics.positions()
-    assert (Physics.advance, Physics.place) == (advance, place)
+    assert (Physics.advance, Physics.place, Physics.ready) == (advance, place, ready)
     assert not np.array_equal(world.physics.order_array, np.arange(6))  # reordered by the reset
     assert np.abs(bodies - seen[1]).max() > 1.0  # pymunk's bodies did not move with them
     for got, want in zip(seen, reference, strict=True):
