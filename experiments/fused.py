@@ -130,7 +130,7 @@ def _ticks(
         record(xy_new, trans_new, t_geometry, t_steps, best_d2, path, paths, path_n)
         commands[:, :] = 0.0
         xy, heading, readings, trans, rot = xy_new, heading_new, readings_new, trans_new, rot_new
-        if c1 > c0 and largest >= cap:
+        if c1 > c0 and largest >= cap and cap < max_clusters:  # the table can grow
             return (ticks, step, parked_steps, parked_now, ROOM, largest, where)
     return (ticks, step, parked_steps, parked_now, DONE, largest, where)
 

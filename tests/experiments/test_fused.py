@@ -3,6 +3,8 @@ path's results, bit for bit, and make nearly every tick."""
 
 from __future__ import annotations
 
+import csv
+import io
 from pathlib import Path
 
 import pytest
@@ -152,3 +154,33 @@ def test_without_a_clusterer_one_stretch_makes_an_evaluations_common_ticks(tmp_p
     monkeypatch.setattr(fused.FusedTicks, "_stretch", counted)
     _run(tmp_path, jobs, cfg, monkeypatch, compiled=True)
     assert [t for t in calls if t] == [cfg.run.steps - 2] * cfg.run.evaluations
+
+
+def test_a_full_clusterer_table_does_not_end_stretches(tmp_path, monkeypatch):
+    """A table grows (a stretch ends for that) only up to ``max_clusters``; full, it stays as
+    it is, and stretches run to the evaluation's end again."""
+    cfg = _config(evaluations=3, steps=300).replace("fitness", max_clusters=16)
+    jobs = [Job("hard", f, k) for f in ("curiosity", "discovery") for k in range(2)]
+    calls = []
+    stretch = fused.FusedTicks._stretch
+
+    def counted(self):
+        made = stretch(self)
+        calls.append(made)
+        if made:
+            assert self.agent.clusters.centroids.shape[1] <= 16
+        return made
+
+    monkeypatch.setattr(fused.FusedTicks, "_stretch", counted)
+    python, _ = _run(tmp_path / "python", jobs, cfg, monkeypatch, compiled=False)
+    compiled, _ = _run(tmp_path / "compiled", jobs, cfg, monkeypatch, compiled=True)
+    assert compiled == python
+    sizes = [
+        int(row["sms_count"])
+        for name, data in compiled.items()
+        if name.endswith("evaluations.csv")
+        for row in csv.DictReader(io.StringIO(data.decode()))
+    ]
+    assert max(sizes) == 16  # full tables
+    # the table starts at 16 slots, so it never grows: one stretch an evaluation
+    assert len([t for t in calls if t]) == cfg.run.evaluations
