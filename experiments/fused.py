@@ -41,9 +41,14 @@ DONE, ROOM, MOVED = 0, 1, 2
 # at most this many robot-steps a call (a few seconds), so that Ctrl-C is heard in time
 _ROBOT_STEPS_A_CALL = 2**20
 
+# `_ticks`'s clusterer and displacement arguments for a batch without them
 _NO_RECORDING = np.zeros((0, 0), dtype=np.uint16)
-_EMPTY_F8 = np.zeros(0)
-_EMPTY_I8 = np.zeros(0, dtype=np.int64)
+_EMPTY_F8, _EMPTY_I8, _EMPTY_F4 = np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.float32)
+_NO_CLUSTERER = (
+    np.zeros((0, 0, 0)), np.zeros((0, 0, 0), np.float32), np.zeros((0, 0), np.int64), _EMPTY_I8,
+    _EMPTY_I8, _EMPTY_F8, _EMPTY_F8, 0, _EMPTY_F4, _EMPTY_I8,
+)  # fmt: skip
+_NO_DISPLACEMENT = (0, 0, _EMPTY_F8, _EMPTY_F8, _EMPTY_I8)
 # the compiled callees, which `kernel` puts here when `_ticks` is compiled
 assign = observe = brain = take = world_step = record = None
 
@@ -189,15 +194,13 @@ class FusedTicks:
         )
         c0, c1 = self._cluster_span
         if c is None:
-            cluster = (np.zeros((0, 0, 0)), np.zeros((0, 0, 0), np.float32),
-                       np.zeros((0, 0), np.int64), _EMPTY_I8, _EMPTY_I8, _EMPTY_F8, _EMPTY_F8, 0,
-                       np.zeros(0, np.float32), _EMPTY_I8)  # fmt: skip
+            cluster = _NO_CLUSTERER
         else:
             cluster = (c.centroids, c._filter, c.counts, c.n, c.overflow, c._scale, c.epsilon,
                        c.max_clusters, c._acc, c.joined)  # fmt: skip
         d = self._displacement
         if d is None:
-            disp = (0, 0, _EMPTY_F8, _EMPTY_F8, _EMPTY_I8)
+            disp = _NO_DISPLACEMENT
         else:
             disp = (d.index.start, d.index.stop, d.fitness._inv, d.fitness._sum, d.fitness._ticks)
         (_, limits, active, heading0, _, vec, _, w_trans, stop, xy0, _, _, radius,
@@ -222,10 +225,8 @@ class FusedTicks:
         b = (ticks - 1) % 2
         native = phys.stepped(parked_now, now, physics[-3], parked_steps)
         if status == MOVED:  # the last tick's cast, record and commands, left to do
-            w._after(
-                native, phys.order_array, phys.offsets, xy0 if ticks == 1 else xy_buf[1 - b],
-                xy_buf[b], vec, trans_buf[b], active, *w._cast_constants, readings_buf[b],
-            )  # fmt: skip
+            before = xy0 if ticks == 1 else xy_buf[1 - b]
+            w.cast_after(native, before, xy_buf[b], trans_buf[b], readings_buf[b])
             tracker.record(xy_buf[b], trans_buf[b])
             loop.commands[:] = 0.0
         loop.stretched(ticks, xy_buf[b], heading_buf[b], readings_buf[b], trans_buf[b], rot_buf[b])

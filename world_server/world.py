@@ -228,14 +228,9 @@ class World:
         if phys.ready:  # the whole step in one kernel
             args = self.step_args(cmd, heading, rot, xy, achieved, readings)
             parked, where = self._step(*args)
+            native = phys.stepped(parked, where, args[-3])
             if where != args[-2]:  # pymunk's buffer moved: the cast is left to do
-                self._after(
-                    phys.stepped(parked, where, args[-3]), phys.order_array, phys.offsets,
-                    self.xy, xy, self._heading_vec, achieved, phys.active_mask,
-                    *self._cast_constants, readings,
-                )  # fmt: skip
-            else:
-                phys.stepped(parked, where, args[-3])
+                self.cast_after(native, self.xy, xy, achieved, readings)
         else:
             self._before(
                 cmd, self._limits, phys.active_mask, self.heading_rad, heading,
@@ -248,13 +243,22 @@ class World:
                     phys.velocity_array, phys.order_array, self.robot.radius_units,
                     self.mode == "shared", params, index, flat, geometry,
                 )  # fmt: skip
-            native = phys.advance()
-            self._after(
-                native, phys.order_array, phys.offsets, self.xy, xy, self._heading_vec,
-                achieved, phys.active_mask, *self._cast_constants, readings,
-            )  # fmt: skip
+            self.cast_after(phys.advance(), self.xy, xy, achieved, readings)
         self.xy, self.heading_rad = xy, heading
         return StepResult(readings, achieved, rot, xy, heading)
+
+    def cast_after(
+        self, native: np.ndarray, old_xy: np.ndarray, xy: np.ndarray, achieved: np.ndarray,
+        readings: np.ndarray,
+    ) -> None:  # fmt: skip
+        """Steps 4-5 after pymunk's step (its positions `native`, in its body order): the
+        positions into `xy`, the translation achieved since `old_xy` into `achieved`, the
+        readings from the new poses (the heading vectors turned by the step) into `readings`."""
+        phys = self.physics
+        self._after(
+            native, phys.order_array, phys.offsets, old_xy, xy, self._heading_vec, achieved,
+            phys.active_mask, *self._cast_constants, readings,
+        )  # fmt: skip
 
     def step_args(
         self, commands: np.ndarray, heading: np.ndarray, rot: np.ndarray, xy: np.ndarray,
