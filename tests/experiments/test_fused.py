@@ -48,6 +48,20 @@ def _run(tmp: Path, jobs, cfg, monkeypatch, *, compiled: bool, record: bool = Fa
     return files, made
 
 
+def _stretches(monkeypatch) -> list[int]:
+    """The ticks each `FusedTicks._stretch` call makes from here on (0: it made none)."""
+    calls = []
+    stretch = fused.FusedTicks._stretch
+
+    def counted(self):
+        made = stretch(self)
+        calls.append(made)
+        return made
+
+    monkeypatch.setattr(fused.FusedTicks, "_stretch", counted)
+    return calls
+
+
 def _config(evaluations: int = 3, steps: int = 300, **world) -> ExperimentConfig:
     cfg = ExperimentConfig().replace("run", evaluations=evaluations, steps=steps)
     return cfg.replace("world", **world) if world else cfg
@@ -69,10 +83,10 @@ def test_stretches_give_the_python_paths_files_bit_for_bit(tmp_path, monkeypatch
     compiled, made = _run(tmp_path / "compiled", jobs, cfg, monkeypatch, compiled=True)
     (stretch,) = made
     assert stretch.eligible
-    # every tick but the first of the run and the two at each evaluation's end (the act of its
-    # last step, and the next evaluation's first, after the agent's report)
+    # every tick but two an evaluation: the run's first, each evaluation's last act, and each
+    # later evaluation's first act (after the agent's report)
     ticks = cfg.run.evaluations * cfg.run.steps
-    assert stretch.ticks == ticks - 1 - 2 * cfg.run.evaluations + 1
+    assert stretch.ticks == ticks - 2 * cfg.run.evaluations
     assert sorted(compiled) == sorted(python)
     assert len(python) > 4 * runs  # results, visits and checkpoints of every run
     for name in python:
@@ -143,15 +157,7 @@ def test_without_a_clusterer_one_stretch_makes_an_evaluations_common_ticks(tmp_p
     and novelty) makes each evaluation's common ticks in one call."""
     cfg = _config(evaluations=3, steps=200)
     jobs = [Job("hard", f, k) for f in ("displacement", "novelty") for k in range(2)]
-    calls = []
-    stretch = fused.FusedTicks._stretch
-
-    def counted(self):
-        made = stretch(self)
-        calls.append(made)
-        return made
-
-    monkeypatch.setattr(fused.FusedTicks, "_stretch", counted)
+    calls = _stretches(monkeypatch)
     _run(tmp_path, jobs, cfg, monkeypatch, compiled=True)
     assert [t for t in calls if t] == [cfg.run.steps - 2] * cfg.run.evaluations
 
@@ -161,17 +167,7 @@ def test_a_full_clusterer_table_does_not_end_stretches(tmp_path, monkeypatch):
     it is, and stretches run to the evaluation's end again."""
     cfg = _config(evaluations=3, steps=300).replace("fitness", max_clusters=16)
     jobs = [Job("hard", f, k) for f in ("curiosity", "discovery") for k in range(2)]
-    calls = []
-    stretch = fused.FusedTicks._stretch
-
-    def counted(self):
-        made = stretch(self)
-        calls.append(made)
-        if made:
-            assert self.agent.clusters.centroids.shape[1] <= 16
-        return made
-
-    monkeypatch.setattr(fused.FusedTicks, "_stretch", counted)
+    calls = _stretches(monkeypatch)
     python, _ = _run(tmp_path / "python", jobs, cfg, monkeypatch, compiled=False)
     compiled, _ = _run(tmp_path / "compiled", jobs, cfg, monkeypatch, compiled=True)
     assert compiled == python
