@@ -12,7 +12,9 @@ messages. Per tick:
 
 Robots are isolated by default (each in its own copy of the arena, the paper's setting); with
 ``[world] mode = "shared"`` the runs of a batch share one arena and sense and touch each
-other, as a shared swarm's robots do. Run k of every (arena, fitness) uses
+other, as a shared swarm's robots do. An isolated batch is stepped in blocks of
+`BLOCK_ROBOTS` runs, one block's ticks up to an evaluation's end after the other's, so that
+what a tick touches stays in the caches. Run k of every (arena, fitness) uses
 `robot_seed(seed, k)`, so runs are independent of how they are batched (when isolated), and
 a resumed run continues exactly where its checkpoint left it: under protocol ``embodied`` the
 checkpoint holds where the robot's next evaluation starts, and the robot is put back there.
@@ -20,6 +22,7 @@ checkpoint holds where the robot's next evaluation starts, and the robot is put 
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -31,7 +34,7 @@ from observer.results import Pairs, RunFiles, evaluation_row
 from observer.summary import Job
 from robot_agent.agent import AgentBatch, robot_seed
 from swarm_protocol import codec
-from world_server.arena import load_arena
+from world_server.arena import Arena, load_arena
 from world_server.loop import WorldLoop
 from world_server.trace import FINE_CELL_UNITS, coarsen, coarsen_all
 from world_server.world import World
@@ -39,6 +42,16 @@ from world_server.world import World
 __all__ = ["Job", "Progress", "run_arena"]
 
 Progress = Callable[[Job, int, int], None]  # (job, evaluations done, robot-steps done)
+
+
+# An isolated arena's runs are stepped in blocks of at most this many robots, each block in
+# its own World with its own AgentBatch, one block's compiled stretch (`FusedTicks`) after the
+# other's. Runs are independent there, so this changes no result; it keeps what a stretch
+# touches every tick (the clusterers' tables, pymunk's bodies and arena copies) small enough to
+# stay in the caches. `bench_pipeline('curiosity', N, steps=400)`, one core, all in one
+# block: 451,892 / 432,907 / 408,969 / 276,635 robot-steps/s at N = 64 / 128 / 256 / 1024;
+# N = 1024 in blocks of 32 / 64 / 128, later that hour: 454,866 / 467,118 / 420,761.
+BLOCK_ROBOTS = 64
 
 
 def run_arena(
@@ -50,106 +63,154 @@ def run_arena(
     record: bool = False,
 ) -> None:
     """Run (or resume) every job, all in one arena, to the end of its budget; with `record`,
-    each run also writes its Rerun recording (`observer.recorder.RunRecording`)."""
+    each run also writes its Rerun recording (`observer.recorder.RunRecording`).
+
+    In an isolated arena the jobs go in blocks of `BLOCK_ROBOTS`, stepped in turn: each block
+    runs its ticks up to its next evaluation end, then the next block does. Every run reports
+    evaluation ``e`` before any reports ``e + 1`` (when they all started from the same one).
+    In a shared arena the robots meet, so all jobs are one block."""
     arenas = {j.arena for j in jobs}
     if len(arenas) != 1:
         raise ValueError(f"run_arena takes jobs of one arena, got {sorted(arenas)}")
     jobs = sorted(jobs, key=lambda j: (j.fitness, j.run))
     arena = load_arena(arenas.pop())
-    cfg, steps = config, config.run.steps
-    world = World(
-        arena, mode=cfg.world.mode, robot=cfg.robot, sensors=cfg.world.sensors,
-        physics=cfg.world.physics,
-    )  # fmt: skip
-    loop = WorldLoop(
-        world, steps=steps, protocol=cfg.run.protocol,
-        goal_radius_units=cfg.metrics.goal_radius_units, record_paths=record,
-    )  # fmt: skip
-    k = len(jobs)
-    ids = tuple(range(k))  # a robot's row in the batch, and its start slot in a shared arena
-    slots = loop.add(ids)
-    agent = AgentBatch(
-        list(ids),
-        [j.fitness for j in jobs],
-        [robot_seed(cfg.run.seed, j.run) for j in jobs],
-        config=cfg.agent(),
-        robot=cfg.robot,
-        record_sms_every=1 if record else 0,
-    )
-    fine, metric = arena.grid(FINE_CELL_UNITS), arena.grid(cfg.metrics.cell_sides[0])
-    files = [RunFiles(j.directory(root)) for j in jobs]
-    embodied = cfg.run.protocol == "embodied"
-    recordings = []
-    if record:
-        from observer.recorder import RunRecording  # rerun, only for a recorded experiment
+    size = len(jobs) if config.world.mode == "shared" else BLOCK_ROBOTS
+    with contextlib.ExitStack() as stack:
+        blocks = []
+        for first in range(0, len(jobs), size):
+            block = _Block(jobs, first, size, arena, config, root, progress, record)
+            stack.callback(block.close)
+            blocks.append(block)
+        while blocks:
+            blocks = [b for b in blocks if b.advance()]
 
-        recordings = [
-            RunRecording(
-                j.directory(root),
-                arena,
-                metric,
-                run=j.run,
-                steps=steps,
-                robot=cfg.robot,
-                sensors=cfg.world.sensors,
+
+class _Block:
+    """The `size` runs of `jobs` from `first` on, stepped together: their World and loop, their
+    AgentBatch, their files (and recordings), resumed from their checkpoints."""
+
+    def __init__(
+        self,
+        jobs: Sequence[Job],
+        first: int,
+        size: int,
+        arena: Arena,
+        config: ExperimentConfig,
+        root: Path,
+        progress: Progress | None,
+        record: bool,
+    ) -> None:
+        cfg, steps = config, config.run.steps
+        jobs = jobs[first : first + size]
+        self.jobs, self.first, self.progress = jobs, first, progress
+        world = World(
+            arena, mode=cfg.world.mode, robot=cfg.robot, sensors=cfg.world.sensors,
+            physics=cfg.world.physics,
+        )  # fmt: skip
+        self.loop = loop = WorldLoop(
+            world, steps=steps, protocol=cfg.run.protocol,
+            goal_radius_units=cfg.metrics.goal_radius_units, record_paths=record,
+        )  # fmt: skip
+        # a robot's id is its job's place among all the jobs (a checkpoint holds it), the
+        # block's first plus its row in the block; in a shared arena, its start slot too
+        self.ids = ids = tuple(range(first, first + len(jobs)))
+        self.slots = slots = loop.add(ids)
+        self.agent = agent = AgentBatch(
+            list(ids),
+            [j.fitness for j in jobs],
+            [robot_seed(cfg.run.seed, j.run) for j in jobs],
+            config=cfg.agent(),
+            robot=cfg.robot,
+            record_sms_every=1 if record else 0,
+        )
+        self.fine, self.metric = arena.grid(FINE_CELL_UNITS), arena.grid(cfg.metrics.cell_sides[0])
+        self.steps = steps
+        self.embodied = cfg.run.protocol == "embodied"
+        self.files: list[RunFiles] = []
+        self.recordings: list = []
+        try:
+            self.files = [RunFiles(j.directory(root)) for j in jobs]
+            if record:
+                from observer.recorder import RunRecording  # rerun, only for a recorded run
+
+                self.recordings = [
+                    RunRecording(
+                        j.directory(root),
+                        arena,
+                        self.metric,
+                        run=j.run,
+                        steps=steps,
+                        robot=cfg.robot,
+                        sensors=cfg.world.sensors,
+                    )
+                    for j in jobs
+                ]
+            self._resume()
+            self.pairs = Pairs()
+            self.fused = FusedTicks(agent, loop, slots)
+            self.sense = loop.sense(slots, ids, tick=loop.tick, position=True)
+        except BaseException:
+            self.close()
+            raise
+
+    def _resume(self) -> None:
+        for row, f in enumerate(self.files):
+            done, state = f.resume()
+            if self.recordings and done:
+                cells = coarsen_all(f.table.read_visits()[:done], self.fine, self.metric)
+                self.recordings[row].resume(f.table.read_table(), cells)
+            if state is not None:
+                saved = codec.unpackb(state)
+                self.agent.set_state(row, saved["agent"])
+                if self.embodied and saved.get("pose") is not None:
+                    self.loop.place(self.slots[[row]], np.array([saved["pose"]]))
+            if self.progress is not None:
+                self.progress(self.jobs[row], done, done * self.steps)
+
+    def advance(self) -> bool:
+        """The compiled ticks up to the next evaluation's end (if there are any from here),
+        then one tick in Python; False once every run has finished."""
+        agent, loop, slots, ids = self.agent, self.loop, self.slots, self.ids
+        if self.fused.run():
+            self.sense = loop.sense(slots, ids, tick=loop.tick, position=True)
+        act, reports = agent.act(self.sense, copy=False)  # taken before the next act
+        if reports:  # a recorded evaluation's sms come with its report
+            sms_of = {t.robot_id: t for t in agent.sms_traces}
+            agent.sms_traces.clear()
+        for report in reports:
+            met = self.pairs.report(report)  # its trace came with the last step
+            assert met is not None, f"no trace for {report}"
+            _, trace = met
+            row = report.robot_id - self.first
+            cells = coarsen(trace.fine_cells, self.fine, self.metric)
+            done = report.evaluation + 1
+            if self.recordings:
+                self.recordings[row].evaluation(
+                    evaluation=report.evaluation, fitness=report.fitness,
+                    sigma=report.sigma, sms_count=report.sms_count,
+                    restarts=report.restarts, cells=cells, path_xy=trace.path_xy,
+                    sms=sms_of.get(report.robot_id),
+                )  # fmt: skip
+            self.files[row].append(
+                evaluation_row(report, trace, cells_visited=len(cells), tick=done * self.steps),
+                trace.fine_cells,
+                trace.fine_steps,
             )
-            for j in jobs
-        ]
-    for row, f in enumerate(files):
-        done, state = f.resume()
-        if recordings and done:
-            cells = coarsen_all(f.table.read_visits()[:done], fine, metric)
-            recordings[row].resume(f.table.read_table(), cells)
-        if state is not None:
-            saved = codec.unpackb(state)
-            agent.set_state(row, saved["agent"])
-            if embodied and saved.get("pose") is not None:
-                loop.place(slots[[row]], np.array([saved["pose"]]))
-        if progress is not None:
-            progress(jobs[row], done, done * steps)
-    pairs = Pairs()
-    try:
-        fused = FusedTicks(agent, loop, slots)
-        sense = loop.sense(slots, ids, tick=loop.tick, position=True)
-        while True:
-            if fused.run():  # the ticks up to the next evaluation's end, compiled
-                sense = loop.sense(slots, ids, tick=loop.tick, position=True)
-            act, reports = agent.act(sense, copy=False)  # taken before the next act
-            if reports:  # a recorded evaluation's sms come with its report
-                sms_of = {t.robot_id: t for t in agent.sms_traces}
-                agent.sms_traces.clear()
-            for report in reports:
-                met = pairs.report(report)  # its trace came with the last step
-                assert met is not None, f"no trace for {report}"
-                _, trace = met
-                row = report.robot_id
-                cells = coarsen(trace.fine_cells, fine, metric)
-                done = report.evaluation + 1
-                if recordings:
-                    recordings[row].evaluation(
-                        evaluation=report.evaluation, fitness=report.fitness,
-                        sigma=report.sigma, sms_count=report.sms_count,
-                        restarts=report.restarts, cells=cells, path_xy=trace.path_xy,
-                        sms=sms_of.get(row),
-                    )  # fmt: skip
-                files[row].append(
-                    evaluation_row(report, trace, cells_visited=len(cells), tick=done * steps),
-                    trace.fine_cells,
-                    trace.fine_steps,
-                )
-                pose = [*trace.end_xy, trace.end_heading_rad] if embodied else None
-                state = codec.packb({"agent": agent.get_state(row), "pose": pose})
-                files[row].checkpoint(done, state)
-                if progress is not None:
-                    progress(jobs[row], done, done * steps)
-            if agent.finished:
-                return
-            loop.take_act(slots, act)
-            for ended in loop.step():
-                pairs.trace(ended.robot_id, ended.evaluation, ended.trace)
-            sense = loop.sense(slots, ids, tick=loop.tick, position=True)
-    finally:
-        for f in files:
+            pose = [*trace.end_xy, trace.end_heading_rad] if self.embodied else None
+            state = codec.packb({"agent": agent.get_state(row), "pose": pose})
+            self.files[row].checkpoint(done, state)
+            if self.progress is not None:
+                self.progress(self.jobs[row], done, done * self.steps)
+        if agent.finished:
+            return False
+        loop.take_act(slots, act)
+        for ended in loop.step():
+            self.pairs.trace(ended.robot_id, ended.evaluation, ended.trace)
+        self.sense = loop.sense(slots, ids, tick=loop.tick, position=True)
+        return True
+
+    def close(self) -> None:
+        for f in self.files:
             f.close()
-        for r in recordings:
+        for r in self.recordings:
             r.close()

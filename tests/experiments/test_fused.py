@@ -1,5 +1,6 @@
 """The in-process runner's compiled stretches of ticks (`experiments.fused`) give the Python
-path's results, bit for bit, and make nearly every tick."""
+path's results, bit for bit, and make nearly every tick; an isolated arena's blocks of runs
+(`runner.BLOCK_ROBOTS`) give one block's."""
 
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ class _Python:
         return 0
 
 
-def _run(tmp: Path, jobs, cfg, monkeypatch, *, compiled: bool, record: bool = False):
+def _run(tmp: Path, jobs, cfg, monkeypatch, *, compiled: bool, record: bool = False,
+         progress=None):  # fmt: skip
     """The run directory's files (name -> bytes; recordings left out) and the stretches'
     FusedTicks."""
     made = []
@@ -39,7 +41,7 @@ def _run(tmp: Path, jobs, cfg, monkeypatch, *, compiled: bool, record: bool = Fa
 
     with monkeypatch.context() as m:
         m.setattr(runner, "FusedTicks", Counted if compiled else _Python)
-        run_arena(jobs, cfg, tmp, record=record)
+        run_arena(jobs, cfg, tmp, record=record, progress=progress)
     files = {
         str(p.relative_to(tmp)): p.read_bytes()
         for p in sorted(tmp.rglob("*"))
@@ -180,3 +182,53 @@ def test_a_full_clusterer_table_does_not_end_stretches(tmp_path, monkeypatch):
     assert max(sizes) == 16  # full tables
     # the table starts at 16 slots, so it never grows: one stretch an evaluation
     assert len([t for t in calls if t]) == cfg.run.evaluations
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def test_an_isolated_arenas_blocks_give_one_blocks_files_and_take_turns(tmp_path, monkeypatch):
+    """Blocks of 3 robots (`BLOCK_ROBOTS`), each in its own World, give the bytes of one block
+    of all 8; every run reports an evaluation before any run reports the next."""
+    cfg = _config(evaluations=3, steps=150)
+    jobs = [Job("hard", f, k) for f in FITNESSES for k in range(2)]
+    one, made = _run(tmp_path / "one", jobs, cfg, monkeypatch, compiled=True)
+    assert len(made) == 1
+    monkeypatch.setattr(runner, "BLOCK_ROBOTS", 3)
+    reported = []
+    blocks, made = _run(tmp_path / "blocks", jobs, cfg, monkeypatch, compiled=True,
+                        progress=lambda job, done, steps: reported.append(done))  # fmt: skip
+    assert [len(f.slots) for f in made] == [3, 3, 2]
+    assert all(f.ticks > 0 for f in made)
+    assert blocks == one
+    assert reported == [0] * 8 + [1] * 8 + [2] * 8 + [3] * 8
+
+
+def test_a_shared_arena_is_one_block_whatever_its_size(tmp_path, monkeypatch):
+    """Robots that meet must step in one World."""
+    monkeypatch.setattr(runner, "BLOCK_ROBOTS", 1)
+    cfg = _config(evaluations=1, steps=50, mode="shared")
+    _, made = _run(tmp_path, [Job("hard", "curiosity", k) for k in range(3)], cfg, monkeypatch,
+                   compiled=True)  # fmt: skip
+    assert [len(f.slots) for f in made] == [3]
+
+
+def test_blocks_resumed_at_different_evaluations_end_with_the_same_bytes(tmp_path, monkeypatch):
+    """Interrupted when the first block has reported evaluation 2 and the others have not, then
+    run again: each block resumes from its own checkpoints."""
+    monkeypatch.setattr(runner, "BLOCK_ROBOTS", 2)
+    cfg = _config(evaluations=4, steps=100)
+    jobs = [Job("medium", f, k) for f in ("curiosity", "novelty") for k in range(3)]
+    run_arena(jobs, cfg, tmp_path / "whole")
+
+    def interrupt(job, done, steps):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_arena(jobs, cfg, tmp_path / "resumed", progress=interrupt)
+    done = []
+    run_arena(jobs, cfg, tmp_path / "resumed", progress=lambda j, d, s: done.append(d))
+    assert done[:6] == [2, 1, 1, 1, 1, 1]  # where each run's checkpoint left it
+    assert _files(tmp_path / "resumed") == _files(tmp_path / "whole")
