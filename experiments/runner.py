@@ -48,10 +48,16 @@ Progress = Callable[[Job, int, int], None]  # (job, evaluations done, robot-step
 # its own World with its own AgentBatch, one block's compiled stretch (`FusedTicks`) after the
 # other's. Runs are independent there, so this changes no result; it keeps what a stretch
 # touches every tick (the clusterers' tables, pymunk's bodies and arena copies) small enough to
-# stay in the caches. `bench_pipeline('curiosity', N, steps=400)`, one core, all in one
-# block: 451,892 / 432,907 / 408,969 / 276,635 robot-steps/s at N = 64 / 128 / 256 / 1024;
-# N = 1024 in blocks of 32 / 64 / 128, later that hour: 454,866 / 467,118 / 420,761.
-BLOCK_ROBOTS = 64
+# stay in the caches. Measured with `benchmarks.bench.bench_pipeline`, one core, 2026-12-18:
+# - all in one block, steps=400: 451,892 / 432,907 / 408,969 / 276,635 robot-steps/s at
+#   N = 64 / 128 / 256 / 1024 (curiosity);
+# - N = 1024, steps=400, blocks of 16 / 32 / 64 / 128: 464,374-470,634 / 454,866 /
+#   467,118-474,439 / 420,761 (curiosity);
+# - N = 64, steps=2000, blocks of 8 / 16 / 32 / 64: curiosity 575,768 / 574,054-609,367 /
+#   548,875-595,949 / 577,265-580,782; discovery 569,616-583,818 / 573,628 / 549,338-553,249
+#   at 16 / 32 / 64; novelty 663,096-671,670 / 672,911 / 644,655-649,722.
+# 16 and 32 are alike; 32 makes fewer Worlds.
+BLOCK_ROBOTS = 32
 
 
 def run_arena(
