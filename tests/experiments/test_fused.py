@@ -232,3 +232,31 @@ def test_blocks_resumed_at_different_evaluations_end_with_the_same_bytes(tmp_pat
     run_arena(jobs, cfg, tmp_path / "resumed", progress=lambda j, d, s: done.append(d))
     assert done[:6] == [2, 1, 1, 1, 1, 1]  # where each run's checkpoint left it
     assert _files(tmp_path / "resumed") == _files(tmp_path / "whole")
+
+
+def test_a_recorded_run_in_blocks_gets_each_evaluations_sms(tmp_path, monkeypatch):
+    """A recording takes its evaluation's sms by robot id, which blocks do not renumber: the
+    sms of a run in the second block are its own, as in one block."""
+    from observer.recorder import RunRecording
+
+    seen: list[tuple] = []
+    evaluation = RunRecording.evaluation
+
+    def spy(self, **kwargs):
+        sms = kwargs["sms"]
+        seen.append((self.run, kwargs["evaluation"], None if sms is None else sms.counts.tobytes()))
+        return evaluation(self, **kwargs)
+
+    def recorded(block: int) -> list:
+        seen.clear()
+        monkeypatch.setattr(runner, "BLOCK_ROBOTS", block)
+        with monkeypatch.context() as m:
+            m.setattr(RunRecording, "evaluation", spy)
+            run_arena(jobs, cfg, tmp_path / f"block-{block}", record=True)
+        return sorted(seen)
+
+    cfg = _config(evaluations=2, steps=100)
+    jobs = [Job("medium", "curiosity", k) for k in range(3)]
+    one, blocks = recorded(8), recorded(1)
+    assert len(one) == 6 and all(sms is not None for _, _, sms in one)
+    assert blocks == one
