@@ -34,7 +34,7 @@ from observer.results import Pairs, RunFiles, evaluation_row
 from observer.summary import Job
 from robot_agent.agent import AgentBatch, robot_seed
 from swarm_protocol import codec
-from world_server.arena import Arena, load_arena
+from world_server.arena import Arena, CellGrid, load_arena
 from world_server.loop import WorldLoop
 from world_server.trace import FINE_CELL_UNITS, coarsen, coarsen_all
 from world_server.world import World
@@ -81,10 +81,13 @@ def run_arena(
     jobs = sorted(jobs, key=lambda j: (j.fitness, j.run))
     arena = load_arena(arenas.pop())
     size = len(jobs) if config.world.mode == "shared" else BLOCK_ROBOTS
+    grids = arena.grid(FINE_CELL_UNITS), arena.grid(config.metrics.cell_sides[0])
     with contextlib.ExitStack() as stack:
         blocks = []
         for first in range(0, len(jobs), size):
-            block = _Block(jobs, first, size, arena, config, root, progress, record)
+            block = _Block(
+                jobs[first : first + size], first, arena, grids, config, root, progress, record
+            )
             stack.callback(block.close)
             blocks.append(block)
         while blocks:
@@ -92,22 +95,22 @@ def run_arena(
 
 
 class _Block:
-    """The `size` runs of `jobs` from `first` on, stepped together: their World and loop, their
-    AgentBatch, their files (and recordings), resumed from their checkpoints."""
+    """Runs stepped together, the first of them job `first` of all: their World and loop,
+    their AgentBatch, their files (and recordings), resumed from their checkpoints. `grids`:
+    the arena's fine grid (the traces' cells) and its metric grid."""
 
     def __init__(
         self,
         jobs: Sequence[Job],
         first: int,
-        size: int,
         arena: Arena,
+        grids: tuple[CellGrid, CellGrid],
         config: ExperimentConfig,
         root: Path,
         progress: Progress | None,
         record: bool,
     ) -> None:
         cfg, steps = config, config.run.steps
-        jobs = jobs[first : first + size]
         self.jobs, self.first, self.progress = jobs, first, progress
         world = World(
             arena, mode=cfg.world.mode, robot=cfg.robot, sensors=cfg.world.sensors,
@@ -129,7 +132,7 @@ class _Block:
             robot=cfg.robot,
             record_sms_every=1 if record else 0,
         )
-        self.fine, self.metric = arena.grid(FINE_CELL_UNITS), arena.grid(cfg.metrics.cell_sides[0])
+        self.fine, self.metric = grids
         self.steps = steps
         self.embodied = cfg.run.protocol == "embodied"
         self.files: list[RunFiles] = []

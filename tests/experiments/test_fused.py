@@ -184,10 +184,6 @@ def test_a_full_clusterer_table_does_not_end_stretches(tmp_path, monkeypatch):
     assert len([t for t in calls if t]) == cfg.run.evaluations
 
 
-def _files(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
-
-
 def test_an_isolated_arenas_blocks_give_one_blocks_files_and_take_turns(tmp_path, monkeypatch):
     """Blocks of 3 robots (`BLOCK_ROBOTS`), each in its own World, give the bytes of one block
     of all 8; every run reports an evaluation before any run reports the next."""
@@ -220,18 +216,20 @@ def test_blocks_resumed_at_different_evaluations_end_with_the_same_bytes(tmp_pat
     monkeypatch.setattr(runner, "BLOCK_ROBOTS", 2)
     cfg = _config(evaluations=4, steps=100)
     jobs = [Job("medium", f, k) for f in ("curiosity", "novelty") for k in range(3)]
-    run_arena(jobs, cfg, tmp_path / "whole")
+    whole, _ = _run(tmp_path / "whole", jobs, cfg, monkeypatch, compiled=True)
 
     def interrupt(job, done, steps):
         if done == 2:
             raise KeyboardInterrupt
 
+    resumed = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
-        run_arena(jobs, cfg, tmp_path / "resumed", progress=interrupt)
+        _run(resumed, jobs, cfg, monkeypatch, compiled=True, progress=interrupt)
     done = []
-    run_arena(jobs, cfg, tmp_path / "resumed", progress=lambda j, d, s: done.append(d))
+    files, _ = _run(resumed, jobs, cfg, monkeypatch, compiled=True,
+                    progress=lambda j, d, s: done.append(d))  # fmt: skip
     assert done[:6] == [2, 1, 1, 1, 1, 1]  # where each run's checkpoint left it
-    assert _files(tmp_path / "resumed") == _files(tmp_path / "whole")
+    assert files == whole
 
 
 def test_a_recorded_run_in_blocks_gets_each_evaluations_sms(tmp_path, monkeypatch):
