@@ -18,7 +18,6 @@ import json
 import logging
 import math
 import queue
-import signal
 import sys
 import time
 from pathlib import Path
@@ -503,11 +502,10 @@ def main(argv: list[str] | None = None) -> int:
             viewer_url=args.viewer_url,
         )
 
-        def stop(signum: int, frame: object) -> None:
+        def stop() -> None:
             node.stopping = True
 
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        znode.on_stop(stop)
         print("READY observer", flush=True)
         try:
             node.serve()

@@ -1,5 +1,4 @@
-import sys
-
 from robot_agent.node import main
+from swarm_protocol.node import exit_now
 
-sys.exit(main())
+exit_now(main())  # without the interpreter's finalization (exit_now says why)

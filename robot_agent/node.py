@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
-import signal
 import sys
 import time
 from pathlib import Path
@@ -459,12 +458,11 @@ def main(argv: list[str] | None = None) -> int:
             log.info("robots %s had already finished", ids)
             return 0
 
-        def stop(signum: int, frame: object) -> None:
+        def stop() -> None:
             node.stopping = True
             session.close()  # unblocks recv()
 
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        znode.on_stop(stop)
         try:
             node.serve()
         except zenoh.ZError:

@@ -11,13 +11,18 @@ endpoints, or a zenoh json5 file (``deploy/zenoh/*.json5``) whose settings win.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import faulthandler
 import json
 import logging
+import os
+import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NoReturn
 
 import zenoh
 
@@ -29,6 +34,9 @@ from swarm_protocol.served import agree, served
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_S = 60.0
+# a node still running this long after its stop signal is stuck (`on_stop`); the launcher's
+# own grace before SIGKILL is shorter (operations.processes.stop_all: 10 s)
+STOP_GRACE_S = 20.0
 log = logging.getLogger(__name__)
 Role = Literal["router", "client"]
 
@@ -62,6 +70,44 @@ def setup_logging(level: str, name: str) -> None:
     logging.basicConfig(
         level=level, stream=sys.stderr, format=f"%(asctime)s {name} %(levelname)s %(message)s"
     )
+
+
+def on_stop(stop: Callable[[], None]) -> None:
+    """SIGINT and SIGTERM call `stop` (in the main thread, between two of its bytecodes, as
+    Python runs signal handlers), and bound the stop that follows: a node that has not exited
+    `STOP_GRACE_S` after the signal prints every thread's stack on stderr and exits with
+    status 1 (`faulthandler.dump_traceback_later`, whose watchdog is a C thread: it fires
+    even if the main thread never gives the interpreter back). A node started by hand then
+    ends on Ctrl-C as one started by the launcher does, and says where it was stuck."""
+
+    def handler(signum: int, frame: object) -> None:
+        faulthandler.dump_traceback_later(STOP_GRACE_S, exit=True)
+        stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def exit_now(code: int) -> NoReturn:
+    """The end of a node's process, with status `code`, once the node has closed its files
+    and its session: logging and the standard streams flushed, then `os._exit`, without the
+    interpreter's finalization.
+
+    That finalization collects every module's objects (numba's and zenoh's among them; gdb
+    finds the main thread in `finalize_modules`' garbage collection) and waits for zenoh's
+    callback threads, which are not daemons. A world server's exit after its SIGINT took a
+    median 0.16 s with it and 0.03 s without on an idle machine, 0.26 s and 0.06 s beside two
+    busy loops, and up to 2.5 s with it on a machine running five swarms' tests. And once in
+    some two hundred such stops (a CI run's, and one of a loaded loop's) a world server never
+    exited, its callback threads still waiting for samples after its session was closed
+    (MIDDLEWARE.md: such a thread keeps a process from exiting). Nothing is left for
+    finalization to do: every file a node writes is closed by then."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        # a closed or broken stream: nothing more can be said on it
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, role: Role) -> None:

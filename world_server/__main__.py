@@ -1,5 +1,4 @@
-import sys
-
+from swarm_protocol.node import exit_now
 from world_server.node import main
 
-sys.exit(main())
+exit_now(main())  # without the interpreter's finalization (exit_now says why)

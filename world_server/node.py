@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 import os
 import queue
-import signal
 import sys
 import time
 from pathlib import Path
@@ -481,11 +480,10 @@ def main(argv: list[str] | None = None) -> int:
             keep_dir=args.keep_dir,
         )
 
-        def stop(signum: int, frame: object) -> None:
+        def stop() -> None:
             node.stopping = True
 
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        znode.on_stop(stop)
         config_queryable = znode.serve_config(session, keys, tables)
         log.info("serving the run's config %s on %s", config_hash(tables)[:12], keys.world_config)
         print(f"READY world {world.arena.name} {world.mode} {clock}", flush=True)
