@@ -104,6 +104,18 @@ def kernel(
     return wrap
 
 
+def direct(dispatcher: Callable) -> Callable:
+    """`dispatcher`'s machine code for its one signature, called without numba's dispatch:
+    the arguments' types are neither resolved nor checked. numba's dispatcher works out the
+    type of every argument and looks its overload up, about 70 ns an array here: a call with
+    20 arrays and 3 scalars takes 2.9 us through it and 1.5 us direct (`taskset -c 1`, an
+    empty kernel), and `World.step`'s kernel takes 35 arguments. Only for a call whose
+    arguments the caller makes itself with exactly the signature's types and layouts: an
+    array of another dtype or layout would not be refused but read as the signature's."""
+    (signature,) = dispatcher.signatures  # `kernel` compiles exactly one
+    return dispatcher.overloads[signature].entry_point
+
+
 def _compile_stamped(numba, fn: Callable, signature: str, callees, options: dict) -> Callable:
     """``numba.njit(signature, cache=True)(fn)``, its cache entry stamped with its callees'
     source files as well as its own (`kernel`)."""

@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from swarm_protocol.compiled import kernel
+from swarm_protocol.compiled import direct, kernel
 from swarm_protocol.robot import RobotConfig
 from world_server.arena import Arena, load_arena, wall_gaps
 from world_server.config import Mode, PhysicsConfig, WorldConfig
@@ -42,6 +42,7 @@ from world_server.sensors import (
 
 _RAD = np.pi / 180.0
 _TWO_PI = 2.0 * np.pi
+_F8 = np.dtype(np.float64)
 
 
 class StepResult(NamedTuple):
@@ -92,6 +93,9 @@ class World:
         self._trans = np.zeros(0)
         # compiled (or loaded) now, before the first tick
         self._before, self._after, self._step = _before(), self.walls.kernel, _step()
+        # `step` makes every argument of `_step` itself, of its signature's types: called
+        # without numba's dispatch, which takes a third of a one-robot step (compiled.direct)
+        self._step_direct = direct(self._step)
         self._stop = _stop_on_contact() if self.physics.config.contact == "stop" else None
         self._cast_args: tuple | None = None
 
@@ -219,15 +223,18 @@ class World:
         n = self.capacity
         phys = self.physics
         cmd = commands
-        if type(cmd) is not np.ndarray or cmd.dtype != np.float64 or not cmd.flags.c_contiguous:
+        # `is`, not `==` (60 ns less): numpy's native float64 dtype is one object; a dtype of
+        # another byte order is not, and is converted
+        if type(cmd) is not np.ndarray or cmd.dtype is not _F8 or not cmd.flags.c_contiguous:
             cmd = np.ascontiguousarray(commands, dtype=np.float64)
-        cmd = cmd.reshape(n, 2)
+        if cmd.shape != (n, 2):
+            cmd = cmd.reshape(n, 2)
         phys.sync()
         heading, rot = np.empty(n), np.empty(n)
         xy, achieved, readings = np.empty((n, 2)), np.empty(n), np.empty((n, 8))
         if phys.ready:  # the whole step in one kernel
             args = self.step_args(cmd, heading, rot, xy, achieved, readings)
-            parked, where = self._step(*args)
+            parked, where = self._step_direct(*args)
             native = phys.stepped(parked, where, args[-3])
             if where != args[-2]:  # pymunk's buffer moved: the cast is left to do
                 self.cast_after(native, self.xy, xy, achieved, readings)

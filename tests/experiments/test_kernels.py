@@ -142,3 +142,23 @@ def test_a_kernel_that_calls_another_is_recompiled_when_the_callees_file_changes
     st = callee.stat()
     os.utime(callee, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert results() == [30, 20]  # the kernel sees the change; numba's own cache does not
+
+
+def test_a_direct_call_runs_the_kernels_one_signature_and_refuses_a_dispatcher_of_several():
+    import numba
+    import numpy as np
+
+    from swarm_protocol.compiled import direct
+
+    def total(x, k):
+        s = 0.0
+        for v in x:
+            s += v * k
+        return s
+
+    one = numba.njit("f8(f8[::1], i8)")(total)
+    x = np.arange(5.0)
+    assert direct(one)(x, 3) == one(x, 3) == 30.0
+    several = numba.njit(["f8(f8[::1], i8)", "f8(f4[::1], i8)"])(total)
+    with pytest.raises(ValueError):  # which machine code would be ambiguous
+        direct(several)

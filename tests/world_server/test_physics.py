@@ -400,3 +400,59 @@ def test_a_cells_clearance_never_exceeds_the_distance_of_its_points_to_the_walls
             xy = np.column_stack([x0 + (ix.ravel() + fx) / inv, y0 + (iy.ravel() + fy) / inv])
             distance = R - _wall_overlap(arena, xy)
             assert (grid.ravel() <= distance + 1e-9).all(), (fx, fy)
+
+
+@pytest.mark.parametrize("mode", ["isolated", "shared"])
+def test_a_step_without_numbas_dispatch_is_the_dispatched_step(mode):
+    """`World.step` calls its kernel's machine code directly (`compiled.direct`), its
+    arguments unchecked. The same robots stepped through numba's dispatcher, which refuses a
+    wrong type, end every step with the same results, bit for bit: through robots added and
+    removed (the buffers `step` hands the kernel made anew) and commands into the walls."""
+    arena = load_arena("hard")
+    direct, dispatched = World(arena, mode=mode), World(arena, mode=mode)
+    dispatched._step_direct = dispatched._step  # numba's dispatcher, with its checks
+    assert direct._step_direct is not direct._step
+    rng = np.random.default_rng(5)
+    for w in (direct, dispatched):
+        w.add_robots(1)
+    for t in range(300):
+        if t in (60, 61, 150):
+            for w in (direct, dispatched):
+                w.add_robots(1 if t == 60 else 12)
+        if t == 100:
+            for w in (direct, dispatched):
+                w.remove_robot(1)
+        n = direct.capacity
+        cmd = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-20, 20, n)])
+        got, want = direct.step(cmd), dispatched.step(cmd)
+        for name in ("readings", "translation_units", "rotation_deg", "xy", "heading_rad"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert np.array_equal(a, b, equal_nan=True), f"{name}, step {t}"
+    assert direct.capacity > 10
+
+
+def test_commands_of_another_dtype_layout_or_byte_order_step_as_their_float64_copy():
+    """The kernel reads the commands' memory unchecked (`compiled.direct`): `step` hands it
+    a C-contiguous native float64 copy of anything else."""
+    rng = np.random.default_rng(2)
+    forms = {
+        "float64": lambda c: c,
+        "float32": lambda c: c.astype(np.float32),
+        "big-endian": lambda c: c.astype(">f8"),
+        "Fortran order": lambda c: np.asfortranarray(c),
+        "strided": lambda c: np.repeat(c, 2, axis=1)[:, ::2],
+        "flat list": lambda c: c.ravel().tolist(),
+    }
+    worlds = {name: World("hard") for name in forms}
+    for w in worlds.values():
+        w.add_robots(6)
+    start = worlds["float64"].xy.copy()
+    for _ in range(40):
+        cmd = np.column_stack([rng.uniform(-1, 1, 6), rng.uniform(-20, 20, 6)]).astype(np.float32)
+        cmd = cmd.astype(np.float64)  # exact in float32: every form carries the same numbers
+        want = worlds["float64"].step(cmd).xy
+        for name, form in forms.items():
+            if name != "float64":
+                got = worlds[name].step(form(cmd)).xy
+                assert np.array_equal(got, want), name
+    assert np.abs(worlds["float64"].xy - start).max() > 5  # the robots went somewhere
