@@ -97,11 +97,12 @@ def exit_now(code: int) -> NoReturn:
     finds the main thread in `finalize_modules`' garbage collection) and waits for zenoh's
     callback threads, which are not daemons. A world server's exit after its SIGINT took a
     median 0.16 s with it and 0.03 s without on an idle machine, 0.26 s and 0.06 s beside two
-    busy loops, and up to 2.5 s with it on a machine running five swarms' tests. And once in
-    some two hundred such stops (a CI run's, and one of a loaded loop's) a world server never
-    exited, its callback threads still waiting for samples after its session was closed
-    (MIDDLEWARE.md: such a thread keeps a process from exiting). Nothing is left for
-    finalization to do: every file a node writes is closed by then."""
+    busy loops, and up to 2.5 s with it on a machine running five swarms' tests. And in a CI
+    run, and once in some 230 stops of a loop beside busy processes, a world server was still
+    alive 20-30 s after the SIGINT that ends its serve loop, its zenoh callback threads still
+    waiting for samples (its main thread's stack was not captured; MIDDLEWARE.md: such a
+    thread keeps a process from exiting). Nothing is left for finalization to do: every file
+    a node writes is closed by then."""
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         # a closed or broken stream: nothing more can be said on it

@@ -45,6 +45,10 @@ _TWO_PI = 2.0 * np.pi
 _F8 = np.dtype(np.float64)
 
 
+def _writable_c(flags: np.flagsobj) -> bool:
+    return flags.c_contiguous and flags.writeable
+
+
 class StepResult(NamedTuple):
     """What one step did, per robot index (rows of removed robots are NaN). A named tuple:
     one is made every step."""
@@ -94,7 +98,7 @@ class World:
         # compiled (or loaded) now, before the first tick
         self._before, self._after, self._step = _before(), self.walls.kernel, _step()
         # `step` makes every argument of `_step` itself, of its signature's types: called
-        # without numba's dispatch, which takes a third of a one-robot step (compiled.direct)
+        # without numba's dispatch, 1.15 us of a one-robot step's 8.55 (compiled.direct)
         self._step_direct = direct(self._step)
         self._stop = _stop_on_contact() if self.physics.config.contact == "stop" else None
         self._cast_args: tuple | None = None
@@ -223,10 +227,11 @@ class World:
         n = self.capacity
         phys = self.physics
         cmd = commands
-        # `is`, not `==` (60 ns less): numpy's native float64 dtype is one object; a dtype of
-        # another byte order is not, and is converted
-        if type(cmd) is not np.ndarray or cmd.dtype is not _F8 or not cmd.flags.c_contiguous:
-            cmd = np.ascontiguousarray(commands, dtype=np.float64)
+        # what the kernel's signature says (it is called unchecked): a C-contiguous, writable
+        # native float64 array, else a copy. `is`, not `==` (60 ns less): numpy's native
+        # float64 dtype is one object; one of another byte order is not, and is converted
+        if type(cmd) is not np.ndarray or cmd.dtype is not _F8 or not _writable_c(cmd.flags):
+            cmd = np.array(commands, dtype=np.float64, order="C")
         if cmd.shape != (n, 2):
             cmd = cmd.reshape(n, 2)
         phys.sync()

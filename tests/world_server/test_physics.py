@@ -431,9 +431,15 @@ def test_a_step_without_numbas_dispatch_is_the_dispatched_step(mode):
     assert direct.capacity > 10
 
 
-def test_commands_of_another_dtype_layout_or_byte_order_step_as_their_float64_copy():
-    """The kernel reads the commands' memory unchecked (`compiled.direct`): `step` hands it
-    a C-contiguous native float64 copy of anything else."""
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.flags.writeable = False
+    return a
+
+
+def test_commands_of_another_dtype_layout_byte_order_or_read_only_step_as_a_float64_copy():
+    """The kernel takes the commands' memory unchecked (`compiled.direct`): `step` hands it
+    a writable C-contiguous native float64 copy of anything else."""
     rng = np.random.default_rng(2)
     forms = {
         "float64": lambda c: c,
@@ -442,6 +448,7 @@ def test_commands_of_another_dtype_layout_or_byte_order_step_as_their_float64_co
         "Fortran order": lambda c: np.asfortranarray(c),
         "strided": lambda c: np.repeat(c, 2, axis=1)[:, ::2],
         "flat list": lambda c: c.ravel().tolist(),
+        "read-only": _read_only,
     }
     worlds = {name: World("hard") for name in forms}
     for w in worlds.values():
