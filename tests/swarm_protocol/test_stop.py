@@ -7,12 +7,14 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
-from tests.integration.conftest import ROOT
+from operations.processes import free_port
 
 pytestmark = pytest.mark.processes
+ROOT = Path(__file__).resolve().parents[2]
 
 # a zenoh session with a callback subscriber that is never closed: its callback thread is not
 # a daemon, and a plain exit would wait for it for ever (MIDDLEWARE.md, "Hang at exit")
@@ -48,8 +50,6 @@ STUCK = textwrap.dedent(
 
 
 def test_exit_now_ends_a_process_whose_zenoh_threads_would_keep_it_alive():
-    from operations.processes import free_port
-
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cmd = [sys.executable, "-c", UNCLOSED, endpoint, "7"]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # stdout buffered
