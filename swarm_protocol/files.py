@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 from pathlib import Path
 
@@ -51,6 +52,20 @@ def run_directory(root: Path, arena: str, fitness: str, run: int) -> Path:
 
 
 _MAGIC = b"CSW1"
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """All of `data` to `fd`. `os.write` may write less than it is given without an error:
+    on a disk that fills, the first write wrote 8,192 bytes of a checkpoint and returned, and
+    only the next would have raised ENOSPC (a 16 MB tmpfs filled during `replicate`). A
+    checkpoint renamed after such a write was torn, and the rerun that should resume from
+    it failed ("Unpack failed: incomplete input")."""
+    view = memoryview(data)
+    while view:
+        written = os.write(fd, view)
+        if written == 0:  # no progress and no error: as full as a disk gets
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        view = view[written:]
 
 
 class Checkpoints:
@@ -105,9 +120,13 @@ class Checkpoints:
         tmp = new + ".tmp"
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         try:
-            os.write(fd, _MAGIC + evaluations.to_bytes(8, "little") + state)
-        finally:
+            _write_all(fd, _MAGIC + evaluations.to_bytes(8, "little") + state)
+        except OSError:  # a full disk: the checkpoint before stays the newest, whole
             os.close(fd)
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        os.close(fd)
         os.replace(tmp, new)
         for path in self._written:
             if path != new:
