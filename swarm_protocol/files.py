@@ -121,7 +121,7 @@ class Checkpoints:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         try:
             _write_all(fd, _MAGIC + evaluations.to_bytes(8, "little") + state)
-        except OSError:  # a full disk: the checkpoint before stays the newest, whole
+        except BaseException:  # a full disk (or an interrupt): the one before stays newest
             os.close(fd)
             with contextlib.suppress(OSError):
                 os.unlink(tmp)

@@ -45,10 +45,6 @@ _TWO_PI = 2.0 * np.pi
 _F8 = np.dtype(np.float64)
 
 
-def _writable_c(flags: np.flagsobj) -> bool:
-    return flags.c_contiguous and flags.writeable
-
-
 class StepResult(NamedTuple):
     """What one step did, per robot index (rows of removed robots are NaN). A named tuple:
     one is made every step."""
@@ -227,10 +223,11 @@ class World:
         n = self.capacity
         phys = self.physics
         cmd = commands
-        # what the kernel's signature says (it is called unchecked): a C-contiguous, writable
-        # native float64 array, else a copy. `is`, not `==` (60 ns less): numpy's native
-        # float64 dtype is one object; one of another byte order is not, and is converted
-        if type(cmd) is not np.ndarray or cmd.dtype is not _F8 or not _writable_c(cmd.flags):
+        # what the kernel's signature says (it is called unchecked): a C-contiguous, aligned,
+        # writable (numpy's `carray` flag) native float64 array, else a copy. `is`, not `==`
+        # (60 ns less): numpy's native float64 dtype is one object; one of another byte
+        # order is not, and is converted
+        if type(cmd) is not np.ndarray or cmd.dtype is not _F8 or not cmd.flags.carray:
             cmd = np.array(commands, dtype=np.float64, order="C")
         if cmd.shape != (n, 2):
             cmd = cmd.reshape(n, 2)

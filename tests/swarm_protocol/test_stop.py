@@ -59,23 +59,29 @@ def test_exit_now_ends_a_process_whose_zenoh_threads_would_keep_it_alive():
     assert "said on stderr" in done.stderr
 
 
-def test_a_node_still_running_after_the_grace_prints_its_stacks_and_exits():
+def _signalled(script: str, grace_s: str, signum: int) -> tuple[str, str, int, float]:
+    """`script` run with `grace_s`, sent `signum` once it is up: its stdout, its stderr, its
+    status and the seconds from the signal to its end."""
     proc = subprocess.Popen(
-        [sys.executable, "-c", STUCK, "1.0"], cwd=ROOT, stdout=subprocess.PIPE,
+        [sys.executable, "-c", script, grace_s], cwd=ROOT, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         assert proc.stdout.readline() == "up\n"
         sent = time.monotonic()
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         out, err = proc.communicate(timeout=60)
-        waited = time.monotonic() - sent
+        return out, err, proc.returncode, time.monotonic() - sent
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
+
+
+def test_a_node_still_running_after_the_grace_prints_its_stacks_and_exits():
+    out, err, status, waited = _signalled(STUCK, "1.0", signal.SIGINT)
     assert "stop asked" in out  # the node's own stop ran first
-    assert proc.returncode == 1
+    assert status == 1
     assert waited >= 1.0  # not before the grace
     assert "Timeout (0:00:01)!" in err  # faulthandler's watchdog
     assert "stuck_here" in err  # and where the main thread was
@@ -84,18 +90,7 @@ def test_a_node_still_running_after_the_grace_prints_its_stacks_and_exits():
 def test_a_node_that_ends_within_the_grace_ends_with_its_own_status():
     ends = STUCK.replace("stuck_here()\n", "time.sleep(2)\nznode.exit_now(0)\n")
     assert ends.endswith("exit_now(0)\n")
-    proc = subprocess.Popen(
-        [sys.executable, "-c", ends, "30"], cwd=ROOT, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert proc.stdout.readline() == "up\n"
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+    out, err, status, _ = _signalled(ends, "30", signal.SIGTERM)
     assert "stop asked" in out
-    assert proc.returncode == 0
+    assert status == 0
     assert "Timeout" not in err
