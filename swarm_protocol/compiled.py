@@ -71,8 +71,9 @@ def kernel(
     numba's disk cache knows only the file of the function it caches: a change to a callee in
     another file would leave ``fn``'s cached code calling the old one (numba's documentation,
     "Cache invalidation fails to recognize changes in functions defined in a different file";
-    numba issue 1833). A kernel with `calls` therefore adds its callees' source files (their
-    modification time and size) to the stamp its cache entry is checked against.
+    numba issue 1833). A kernel with `calls` therefore adds its callees' source files, and
+    theirs, down to the last callee (their modification time and size), to the stamp its
+    cache entry is checked against: ``compiled.sources`` lists them.
     """
 
     def wrap(fn: Callable) -> Callable[[], Callable]:
@@ -98,6 +99,7 @@ def kernel(
                     return numba.njit(signature, **options)(fn)
 
         compiled.python = fn  # the plain function, for tests and for reading
+        compiled.sources = lambda: _sources(fn, (calls or {}).values())
         _REGISTERED.append(compiled)
         return compiled
 
@@ -120,8 +122,7 @@ def _compile_stamped(numba, fn: Callable, signature: str, callees, options: dict
     """``numba.njit(signature, cache=True)(fn)``, its cache entry stamped with its callees'
     source files as well as its own (`kernel`)."""
     stamps = []
-    for make in callees:
-        source = inspect.getsourcefile(inspect.unwrap(getattr(make, "python", make)))
+    for source in _sources(None, callees):
         st = os.stat(source)
         stamps.append((source, st.st_mtime, st.st_size))
     dispatcher = numba.njit(cache=True, **options)(fn)  # lazy: nothing loaded or compiled yet
@@ -134,6 +135,19 @@ def _compile_stamped(numba, fn: Callable, signature: str, callees, options: dict
     dispatcher.compile(signature)
     dispatcher.disable_compile()  # as numba.njit(signature) does: other types are an error
     return dispatcher
+
+
+def _sources(fn: Callable | None, callees) -> tuple[str, ...]:
+    """The source files of `fn` (if given) and of its `callees` (kernel factories, or any
+    function returning a dispatcher), theirs included, each once, in order."""
+    files = [] if fn is None else [inspect.getsourcefile(fn)]
+    for make in callees:
+        sources = getattr(make, "sources", None)
+        if sources is None:
+            files.append(inspect.getsourcefile(inspect.unwrap(make)))
+        else:
+            files.extend(sources())
+    return tuple(dict.fromkeys(files))
 
 
 _HIDDEN = ("scipy", "cffi", "yaml")  # from numba while it sets up (module docstring: Memory)

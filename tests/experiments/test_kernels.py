@@ -96,11 +96,25 @@ def test_a_process_that_loads_kernels_loads_no_scipy_cffi_or_yaml_until_it_asks_
     assert out.stdout.split() == ["False", "False", "False", "False", "5.0", "4"]
 
 
-CALLEE = (
+LEAF = (
+    "import numba\n"
     "from swarm_protocol.compiled import kernel\n\n\n"
     "@kernel('i8(i8)')\n"
+    "def h(x):\n"
+    "    return x * {}\n\n\n"
+    "plain_h = numba.njit(cache=True)(h.python)\n"
+)
+CALLEE = (
+    "import numba\n"
+    "from swarm_protocol.compiled import kernel\n"
+    "from stamped import leaf\n"
+    "h = None\n\n\n"
+    "@kernel('i8(i8)', calls={{'h': leaf.h}})\n"
     "def f(x):\n"
-    "    return x + {}\n"
+    "    return h(x) + {}\n\n\n"
+    "@numba.njit(cache=True)\n"
+    "def plain_f(x):\n"
+    "    return leaf.plain_h(x) + {}\n"
 )
 CALLERS = (
     "import numba\n"
@@ -110,22 +124,22 @@ CALLERS = (
     "@kernel('i8(i8)', calls={'f': callee.f})\n"
     "def g(x):\n"
     "    return f(x) * 10\n\n\n"
-    "plain_f = numba.njit(cache=True)(callee.f.python)\n\n\n"
     "@numba.njit(cache=True)\n"
     "def plain_g(x):\n"
-    "    return plain_f(x) * 10\n"
+    "    return callee.plain_f(x) * 10\n"
 )
 
 
 @pytest.mark.processes
-def test_a_kernel_that_calls_another_is_recompiled_when_the_callees_file_changes(tmp_path):
+def test_a_kernel_that_calls_another_is_recompiled_when_a_callees_file_changes(tmp_path):
     """numba's cache checks only the file of the function it caches (the control, `plain_g`,
-    keeps the old callee); `kernel(calls=...)` stamps its entry with its callees' files."""
+    keeps the old callee); `kernel(calls=...)` stamps its entry with its callees' files, and
+    with their callees' (g calls f, which calls h in a third file)."""
     pkg = tmp_path / "stamped"
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
     (pkg / "callers.py").write_text(CALLERS)
-    callee = pkg / "callee.py"
+    callee, leaf = pkg / "callee.py", pkg / "leaf.py"
     env = {
         **os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"),
         "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)]),
@@ -135,13 +149,19 @@ def test_a_kernel_that_calls_another_is_recompiled_when_the_callees_file_changes
     def results() -> list[int]:
         return _printed_ints(run, env, tmp_path)
 
-    callee.write_text(CALLEE.format(1))
+    def rewrite(path, text: str) -> None:  # the same size: only its modification time tells
+        path.write_text(text)
+        st = path.stat()
+        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+
+    leaf.write_text(LEAF.format(1))
+    callee.write_text(CALLEE.format(1, 1))
     assert results() == [20, 20]
     assert results() == [20, 20]  # from the cache
-    callee.write_text(CALLEE.format(2))  # the same size: only its modification time tells
-    st = callee.stat()
-    os.utime(callee, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    rewrite(callee, CALLEE.format(2, 2))
     assert results() == [30, 20]  # the kernel sees the change; numba's own cache does not
+    rewrite(leaf, LEAF.format(3))  # h(1) = 3: f(1) = 3 + 2
+    assert results() == [50, 20]  # the callee's callee's change too
 
 
 def test_a_direct_call_runs_the_kernels_one_signature_and_refuses_a_dispatcher_of_several():
