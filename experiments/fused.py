@@ -65,7 +65,7 @@ assign = observe = brain = take = world_step = record = None
     " f8[:, ::1], i8[:, ::1], i8[::1], f8[::1], i8[::1], f8[::1], i8[::1], f8[:, ::1], f8[::1],"
     " f8[:, ::1], f8[::1], f8, i8, i8[::1], b1[::1], i8[::1], b1, i8, i8,"
     " f8[:, :, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1],"
-    " f8[::1], u2[:, ::1], f8[::1], f8[::1], f4[:, :, ::1], i8[::1])",
+    " f8[::1], u2[:, ::1], f8[::1], f8[::1], f4[:, :, ::1], i8[::1], f8[:, ::1])",
     calls={
         "assign": clustering._compiled_search, "observe": displacement._observe,
         "brain": _agent._tick, "take": _loop._take, "world_step": world._step,
@@ -84,7 +84,7 @@ def _ticks(
     flat, geometry, table, native, order, offsets, velocity, clearance, frame, reach, needed,
     streak, parked, shapes, park, where, settle,
     xy_buf, heading_buf, rot_buf, trans_buf, readings_buf,
-    t_geometry, t_steps, best_d2, path, paths, path_n,
+    t_geometry, t_steps, best_d2, path, paths, path_n, units,
 ):  # fmt: skip
     """Up to `max_ticks` common ticks (module docstring), from the agent's `step` (the step of
     its last act), stopping before the act of step `last_step`. The agent's robots are the
@@ -111,7 +111,7 @@ def _ticks(
         step += 1
         brain(
             genomes, readings, hidden, scale, done, a_readings, motors, sms, a_commands, step,
-            a_step_of,
+            a_step_of, units,
         )  # fmt: skip
         # the world loop: the act taken, the world stepped, the step recorded
         take(
@@ -217,7 +217,7 @@ class FusedTicks:
             index, flat, geometry, *physics,
             xy_buf, heading_buf, rot_buf, trans_buf, readings_buf,
             tracker._geometry, tracker._steps, tracker._best_d2, tracker._path, tracker._paths,
-            tracker._path_n,
+            tracker._path_n, a._units,
         )  # fmt: skip
         if not ticks:
             return 0

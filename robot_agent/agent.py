@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from robot_agent import activation
 from robot_agent.clustering import EpsilonMeans
 from robot_agent.controller import N_INPUTS, ControllerConfig, MLPController
 from robot_agent.evolution import EvolutionConfig, OnePlusOneES, Outcome
@@ -151,6 +152,7 @@ class AgentBatch:
         self._pending = False
         self._tick_kernel = _tick()
         self._hidden = self.config.controller.hidden
+        self._units = np.zeros((self.k, self._hidden))  # the brain's hidden units (`_tick`)
         self._step_of = np.zeros(self.k, dtype=np.int64)
         # the recording: per robot, its row in the clusterer (-1: its fitness does not cluster
         # online), and the states the steps of a recorded evaluation joined
@@ -269,13 +271,13 @@ class AgentBatch:
         try:  # the kernel refuses anything but a writable C-contiguous float64 (K, 8) array
             self._tick_kernel(
                 self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
-                self._motors, self._sms, self._commands, self.step, step,
+                self._motors, self._sms, self._commands, self.step, step, self._units,
             )  # fmt: skip
         except TypeError:  # as the codec's and the world loop's are; a copy of any other
             readings = np.array(readings, dtype=np.float64, order="C")
             self._tick_kernel(
                 self.genomes, readings, self._hidden, self._scale, self.done, self._readings,
-                self._motors, self._sms, self._commands, self.step, step,
+                self._motors, self._sms, self._commands, self.step, step, self._units,
             )  # fmt: skip
         self._pending = True
         if not copy:  # the named tuple built without its Python-level __new__ (a frame less)
@@ -418,14 +420,23 @@ class AgentBatch:
         self._update_recording()
 
 
-@kernel("void(f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
-        " f8[:, ::1], i8, i8[::1])")  # fmt: skip
+# the compiled callee, which `kernel` puts here when `_tick` is compiled
+tanh_rows = None
+
+
+@kernel(
+    "void(f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
+    " f8[:, ::1], i8, i8[::1], f8[:, ::1])",
+    calls={"tanh_rows": activation._tanh_rows},
+)  # fmt: skip
 def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, commands, step,
-          step_of):  # fmt: skip
+          step_of, units):  # fmt: skip
     """One tick of every robot's brain: the MLP maps its readings to motor outputs (as
     `robot_agent.controller`), the sms vector is the readings followed by the outputs mapped
     to [0, 1], the commands the outputs times the robot's limits (zero once it is done), and
-    every robot's step is `step`."""
+    every robot's step is `step`. `units` (K, hidden) holds the hidden units: each layer's
+    weighted sums are made robot by robot, then its tanh over the whole batch at once
+    (`activation._tanh_rows`, one vectorised loop)."""
     n_in = readings.shape[1]
     b1, w2 = n_in * hidden, n_in * hidden + hidden
     b2 = w2 + hidden * 2
@@ -433,19 +444,24 @@ def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, com
         for j in range(n_in):
             readings_out[r, j] = readings[r, j]
             sms[r, j] = readings[r, j]
-        acc0 = 0.0
-        acc1 = 0.0
         for i in range(hidden):
             pre = 0.0
             for j in range(n_in):
                 pre += genomes[r, i * n_in + j] * readings[r, j]
-            h = np.tanh(pre + genomes[r, b1 + i])
-            acc0 += genomes[r, w2 + i] * h
-            acc1 += genomes[r, w2 + hidden + i] * h
-        m0 = np.tanh(acc0 + genomes[r, b2])
-        m1 = np.tanh(acc1 + genomes[r, b2 + 1])
-        motors[r, 0] = m0
-        motors[r, 1] = m1
+            units[r, i] = pre + genomes[r, b1 + i]
+    tanh_rows(units)
+    for r in range(genomes.shape[0]):
+        acc0 = 0.0
+        acc1 = 0.0
+        for i in range(hidden):
+            acc0 += genomes[r, w2 + i] * units[r, i]
+            acc1 += genomes[r, w2 + hidden + i] * units[r, i]
+        motors[r, 0] = acc0 + genomes[r, b2]
+        motors[r, 1] = acc1 + genomes[r, b2 + 1]
+    tanh_rows(motors)
+    for r in range(genomes.shape[0]):
+        m0 = motors[r, 0]
+        m1 = motors[r, 1]
         sms[r, n_in] = m0 * 0.5 + 0.5
         sms[r, n_in + 1] = m1 * 0.5 + 0.5
         if done[r]:

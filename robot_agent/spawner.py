@@ -57,6 +57,7 @@ log = logging.getLogger("spawner")
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 # the modules that define an agent's kernels (experiments/kernels.py adds the world's)
 KERNEL_MODULES = (
+    "robot_agent.activation",
     "robot_agent.agent",
     "robot_agent.controller",
     "robot_agent.entropy",

@@ -48,7 +48,7 @@ read = assign = brain = write = None
     " i8[::1], b1[::1], i8, b1, i8, i8, f8[:, :, ::1], f4[:, :, ::1], i8[:, ::1], i8[::1],"
     " i8[::1], f8[::1], f8[::1], i8, f4[::1], i8[::1], f8[:, ::1], i8, f8[::1], b1[::1],"
     " f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8[::1], u1[::1], i8[::1], i8[::1],"
-    " b1, u2[:, ::1])",
+    " b1, u2[:, ::1], f8[:, ::1])",
     calls={
         "read": tickwire._read, "assign": clustering._compiled_search, "brain": _agent._tick,
         "write": tickwire._write_act,
@@ -58,7 +58,7 @@ def _turn(
     buf, ids, fields, floats, ints, flags, incarnation, pending, steps, step,
     centroids, filt, counts, n, overflow, cluster_scale, epsilon, max_clusters, acc, joined,
     genomes, hidden, scale, done, readings_out, motors, sms, commands, step_of,
-    out, at, evaluation, recording, recorded,
+    out, at, evaluation, recording, recorded, units,
 ):  # fmt: skip
     """One turn (module docstring): returns (what it did, tick, incarnation, layout, the
     clusterer's largest table, the step)."""
@@ -82,7 +82,7 @@ def _turn(
     k = ids.shape[0]
     brain(
         genomes, floats[: 8 * k].reshape((k, 8)), hidden, scale, done, readings_out, motors,
-        sms, commands, step, step_of,
+        sms, commands, step, step_of, units,
     )  # fmt: skip
     if not write(out, at, tick, commands, evaluation, step_of, done):
         return (ACTED, tick, inc, layout, largest, step)
@@ -122,7 +122,7 @@ class CompiledTurn:
                 c.overflow, c._scale, c.epsilon, c.max_clusters, c._acc, c.joined, a.genomes,
                 a._hidden, a._scale, a.done, a._readings, a._motors, a._sms, a._commands,
                 a._step_of, w._out, w._at, a.evaluation, a._recording,
-                a._joined if a._recording else _NOTHING_RECORDED,
+                a._joined if a._recording else _NOTHING_RECORDED, a._units,
             )  # fmt: skip
         except TypeError as err:  # an array of another type or layout: refused before any work
             log.warning("the compiled turn refused the batch's arrays (%s): Python from now", err)

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from robot_agent.activation import tanh
 from robot_agent.controller import ControllerConfig, MLPController
 
 
@@ -15,7 +16,7 @@ def test_output_biases_alone_give_tanh_of_the_bias():
     g = np.zeros((1, 112))
     g[0, -2:] = [0.5, -2.0]  # b2
     out = c.act(g, np.random.default_rng(0).random((1, 8)))
-    assert np.allclose(out, np.tanh([[0.5, -2.0]]), atol=0, rtol=0)
+    assert np.array_equal(out, tanh([[0.5, -2.0]]))
 
 
 def test_hand_computed_forward_pass_follows_the_genome_layout():
@@ -28,9 +29,10 @@ def test_hand_computed_forward_pass_follows_the_genome_layout():
     b2 = np.array([0.0, -0.1])
     g = np.concatenate([w1.ravel(), b1, w2.ravel(), b2])[None]
     x = np.array([[0.4, 0, 0, 0.8, 0, 0, 0, 0]])
-    h = np.tanh([0.8 + 0.1, -0.5 * 0.4 + 0.2])
-    expected = np.tanh([h[0], 0.5 * h[0] + 0.5 * h[1] - 0.1])
+    h = tanh([0.8 + 0.1, -0.5 * 0.4 + 0.2])
+    expected = tanh([h[0], 0.5 * h[0] + 0.5 * h[1] - 0.1])
     assert np.allclose(c.act(g, x)[0], expected, rtol=0, atol=1e-15)
+    assert np.allclose(expected, np.tanh([np.tanh(0.9), 0.5 * np.tanh(0.9) - 0.1]), atol=1e-15)
 
 
 def test_a_robot_computes_the_same_alone_or_in_a_batch():
