@@ -94,15 +94,37 @@ def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_cluster
         scale[r] = big
         slack = np.sqrt(d) * 4.01 * _U32 * big  # float32 rounding of coordinates, differences
         widen = 1.01 * (d + 2) * _U32  # and of the sum of squares (EpsilonMeans explains it)
-        x0 = np.float32(x[r, 0])
-        for c in range(m):
-            step = filt[r, 0, c] - x0
-            acc[c] = step * step
-        for j in range(1, d):
-            xj = np.float32(x[r, j])
+        # the float32 squared distances, up to four coordinates a sweep over the centroids
+        # (one load and store of ``acc`` a sweep), summed in coordinate order
+        if d % 2:
+            xa = np.float32(x[r, 0])
             for c in range(m):
-                step = filt[r, j, c] - xj
-                acc[c] += step * step
+                sa = filt[r, 0, c] - xa
+                acc[c] = sa * sa
+            j = 1
+        else:
+            xa, xb = np.float32(x[r, 0]), np.float32(x[r, 1])
+            for c in range(m):
+                sa = filt[r, 0, c] - xa
+                sb = filt[r, 1, c] - xb
+                acc[c] = sa * sa + sb * sb
+            j = 2
+        while j + 4 <= d:
+            xa, xb = np.float32(x[r, j]), np.float32(x[r, j + 1])
+            xc, xd = np.float32(x[r, j + 2]), np.float32(x[r, j + 3])
+            for c in range(m):
+                sa = filt[r, j, c] - xa
+                sb = filt[r, j + 1, c] - xb
+                sc = filt[r, j + 2, c] - xc
+                sd = filt[r, j + 3, c] - xd
+                acc[c] = (((acc[c] + sa * sa) + sb * sb) + sc * sc) + sd * sd
+            j += 4
+        while j < d:
+            xa = np.float32(x[r, j])
+            for c in range(m):
+                sa = filt[r, j, c] - xa
+                acc[c] = acc[c] + sa * sa
+            j += 1
         best = -1
         best_dist = np.inf
         reach = epsilon[r]
@@ -110,7 +132,12 @@ def _assign(x, centroids, filt, counts, n, overflow, scale, epsilon, max_cluster
             # every pair whose exact distance is within reach has a float32 sum within this
             limit = (reach * (1.0 + 1e-12) + slack) ** 2 * (1.0 + widen)
             limit32 = np.float32(limit * (1.0 + 4.0 * _U32))  # rounded to float32 upwards
-            for c in range(m):
+            first, last = m, -1  # the pairs within it lie in [first, last]
+            for c in range(m):  # (a loop without a branch, which the compiler vectorises)
+                hit = acc[c] <= limit32
+                first = min(first, c if hit else m)
+                last = max(last, c if hit else -1)
+            for c in range(first, last + 1):
                 if acc[c] <= limit32:
                     exact = 0.0
                     for j in range(d):
