@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from robot_agent import activation
+from robot_agent import controller as _controller
 from robot_agent.clustering import EpsilonMeans
 from robot_agent.controller import N_INPUTS, ControllerConfig, MLPController
 from robot_agent.evolution import EvolutionConfig, OnePlusOneES, Outcome
@@ -421,45 +421,26 @@ class AgentBatch:
 
 
 # the compiled callee, which `kernel` puts here when `_tick` is compiled
-tanh_rows = None
+forward = None
 
 
 @kernel(
     "void(f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1],"
     " f8[:, ::1], i8, i8[::1], f8[:, ::1])",
-    calls={"tanh_rows": activation._tanh_rows},
+    calls={"forward": _controller._forward},
 )  # fmt: skip
 def _tick(genomes, readings, hidden, scale, done, readings_out, motors, sms, commands, step,
           step_of, units):  # fmt: skip
-    """One tick of every robot's brain: the MLP maps its readings to motor outputs (as
-    `robot_agent.controller`), the sms vector is the readings followed by the outputs mapped
-    to [0, 1], the commands the outputs times the robot's limits (zero once it is done), and
-    every robot's step is `step`. `units` (K, hidden) holds the hidden units: each layer's
-    weighted sums are made robot by robot, then its tanh over the whole batch at once
-    (`activation._tanh_rows`, one vectorised loop)."""
+    """One tick of every robot's brain: the MLP maps its readings to motor outputs
+    (`robot_agent.controller`'s kernel; `units` (K, hidden) holds its hidden units), the sms
+    vector is the readings followed by the outputs mapped to [0, 1], the commands the outputs
+    times the robot's limits (zero once it is done), and every robot's step is `step`."""
+    forward(genomes, readings, hidden, motors, units)
     n_in = readings.shape[1]
-    b1, w2 = n_in * hidden, n_in * hidden + hidden
-    b2 = w2 + hidden * 2
     for r in range(genomes.shape[0]):
         for j in range(n_in):
             readings_out[r, j] = readings[r, j]
             sms[r, j] = readings[r, j]
-        for i in range(hidden):
-            pre = 0.0
-            for j in range(n_in):
-                pre += genomes[r, i * n_in + j] * readings[r, j]
-            units[r, i] = pre + genomes[r, b1 + i]
-    tanh_rows(units)
-    for r in range(genomes.shape[0]):
-        acc0 = 0.0
-        acc1 = 0.0
-        for i in range(hidden):
-            acc0 += genomes[r, w2 + i] * units[r, i]
-            acc1 += genomes[r, w2 + hidden + i] * units[r, i]
-        motors[r, 0] = acc0 + genomes[r, b2]
-        motors[r, 1] = acc1 + genomes[r, b2 + 1]
-    tanh_rows(motors)
-    for r in range(genomes.shape[0]):
         m0 = motors[r, 0]
         m1 = motors[r, 1]
         sms[r, n_in] = m0 * 0.5 + 0.5
