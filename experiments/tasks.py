@@ -23,7 +23,6 @@ the output directory.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import sys
 import time
 from collections import defaultdict
@@ -38,6 +37,7 @@ from tqdm import tqdm
 from experiments.config import ExperimentConfig
 from experiments.runner import run_arena
 from observer.summary import Job
+from swarm_protocol.files import Checkpoints
 
 RETRIES = 2  # a task that raises is run again this many times on a cluster
 POLL_S = 1.0
@@ -71,21 +71,10 @@ def run_task(task: Task) -> int:
 
 def evaluations_done(root: Path, job: Job) -> int:
     """How many evaluations the run has checkpointed (0 before its first)."""
-    best = 0
     directory = job.directory(root)
-    try:
-        names = os.listdir(directory)
-    except FileNotFoundError:
+    if not directory.is_dir():
         return 0
-    for name in names:
-        if name.startswith("state-") and name.endswith(".bin"):
-            number = name[len("state-") : -len(".bin")]
-            if number.isdigit():
-                best = max(best, int(number))
-        elif name == "state.bin":  # an older layout: read its header
-            with open(directory / name, "rb") as fh:
-                best = max(best, int.from_bytes(fh.read(12)[4:12], "little"))
-    return best
+    return Checkpoints(directory).evaluations()
 
 
 class Progress:

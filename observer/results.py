@@ -10,7 +10,7 @@ robot k of a swarm is run k of an in-process experiment), holds:
 - ``visits.bin`` / ``visits.idx``: the fine-grid cells (`world_server.trace`) each evaluation
   entered, as little-endian uint16 ids, and how many per evaluation (uint32);
   ``visits.steps``: beside each of those cells, the steps spent in it (uint16);
-- ``state-<n>.bin``: the robot's checkpoint after its n-th evaluation
+- ``state-a.bin`` / ``state-b.bin``: the robot's checkpoint, the newer whole one of the two
   (`swarm_protocol.files.Checkpoints`), written by the in-process runner, or in a swarm by
   the robot's agent (in a directory of the same layout on the agent's host).
 

@@ -4,8 +4,8 @@ Per received `Sense`: the `AgentBatch` answers with an `Act`, published at once;
 that ended are checkpointed (atomically, with their unacknowledged reports and, under
 protocol ``embodied``, the pose the robot's next evaluation starts from, which the world
 sends at an evaluation's end) and then reported. Checkpoints go to the robot's run directory
-under ``--checkpoint-dir`` (``<arena>/<fitness>/run-<NN>/state-<n>.bin``, the layout of an
-in-process experiment).
+under ``--checkpoint-dir`` (``<arena>/<fitness>/run-<NN>/state-a.bin`` and ``state-b.bin``,
+the layout of an in-process experiment).
 
 A restarted agent resumes from its checkpoints and publishes the last reports again (the
 observer keeps one row per robot and evaluation). Whenever the world places its robots

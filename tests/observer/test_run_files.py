@@ -1,5 +1,6 @@
-"""A run directory: numbered checkpoints (the newest wins, older ones removed), a table and
-visits that read back whole whatever a crash or a full disk cut short."""
+"""A run directory: checkpoints (the newest whole one wins; the older layouts' files read,
+then removed), a table and visits that read back whole whatever a crash or a full disk cut
+short."""
 
 import numpy as np
 
@@ -11,17 +12,19 @@ def _names(directory):
     return sorted(p.name for p in directory.iterdir() if p.name.startswith("state"))
 
 
-def test_each_checkpoint_replaces_the_one_before(tmp_path):
+def test_each_checkpoint_is_read_back_from_two_files(tmp_path):
     files = RunFiles(tmp_path / "run-00")
     assert files.resume() == (0, None)
     for n in (1, 2, 3):
         files.checkpoint(n, f"state {n}".encode())
-        assert _names(files.directory) == [f"state-{n}.bin"]
+        assert Checkpoints(tmp_path / "run-00").read() == (n, f"state {n}".encode())
     files.close()
-    assert Checkpoints(tmp_path / "run-00").read() == (3, b"state 3")
+    assert _names(files.directory) == ["state-a.bin", "state-b.bin"]
 
 
-def test_a_crash_between_rename_and_removal_resumes_from_the_newest(tmp_path):
+def test_a_run_directory_of_numbered_checkpoints_resumes_from_the_newest(tmp_path):
+    """The layout before this one: ``state-<n>.bin``, the one before removed after the
+    rename (a run that died in between left two)."""
     directory = tmp_path / "run-00"
     directory.mkdir()
     for n in (6, 7):  # state-6 was not removed yet when the run died
@@ -31,8 +34,8 @@ def test_a_crash_between_rename_and_removal_resumes_from_the_newest(tmp_path):
     assert files.resume() == (7, b"s7")
     files.checkpoint(8, b"s8")
     files.close()
-    assert "state-8.bin" in _names(directory) and "state-6.bin" not in _names(directory)
-    assert "state-7.bin" not in _names(directory)
+    assert "state-6.bin" not in _names(directory) and "state-7.bin" not in _names(directory)
+    assert Checkpoints(directory).read() == (8, b"s8")
 
 
 def test_a_run_directory_of_the_older_layout_resumes_and_moves_on(tmp_path):
@@ -44,7 +47,7 @@ def test_a_run_directory_of_the_older_layout_resumes_and_moves_on(tmp_path):
     assert files.resume() == (4, b"old")
     files.checkpoint(5, b"new")
     files.close()
-    assert _names(directory) == ["state-5.bin"]
+    assert _names(directory) == ["state-a.bin"]
     assert Checkpoints(directory).read() == (5, b"new")
 
 
