@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from swarm_protocol.files import Checkpoints
 from tests.analysis.conftest import STUDY, VARIANTS, command, sweep, variants_only
 
 pytestmark = pytest.mark.processes  # runs the command line
@@ -132,7 +133,7 @@ def test_a_sweep_stopped_by_ctrl_c_resumes_to_the_same_results(swept, tmp_path):
     assert "rerun the same command to resume" in err
     assert _group_gone(proc.pid, within_s=15), _group(proc.pid)  # nothing of it is left
     assert not (out / "wall_time.txt").exists()  # it stopped in stage 1
-    done = sorted(int(p.name[6:-4]) for p in out.glob("baseline/*/*/run-*/state-*.bin"))
+    done = sorted(Checkpoints(run).read()[0] for run in out.glob("baseline/*/*/run-*"))
     assert done and min(done) < 4  # some run was cut short
     sweep(study, out)
     assert _summary(out / "baseline") == _summary(swept / "baseline")
