@@ -1,8 +1,9 @@
 """tanh, the controller's activation, in this project's own arithmetic.
 
 The controller computes 12 tanh a robot a tick (10 hidden units and 2 outputs). Through libm
-(numba's ``np.tanh``) they took about 15% of the in-process pipeline's time (py-spy, curiosity,
-64 robots, 2026-12-22): one call each, 20 ns a tanh on this project's machine. `_tanh_rows`
+(numba's ``np.tanh``), one call each, 20 ns a tanh on this project's machine, they were most of
+the 15.3% of the in-process pipeline's time spent in libm (py-spy, curiosity, 64 robots,
+2026-12-22; ``sincos`` the rest, 1.8% once tanh was this one). `_tanh_rows`
 computes them as one loop over a whole array that LLVM vectorises (4 tanh an AVX2
 instruction), about 5.6 ns a tanh (`taskset -c 1`, 10**6 values drawn from N(0, 2)).
 
@@ -31,6 +32,8 @@ own, 1.17. NaN gives NaN, ±inf gives ±1.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from swarm_protocol.compiled import kernel
@@ -43,6 +46,9 @@ _LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
 _INV_LN2 = 1.44269504088896338700e00
 _ROUND = 6755399441055744.0  # 1.5 * 2**52: (y + _ROUND) - _ROUND rounds y to an integer
 _TINY = 2.0**-28  # tanh(x) rounds to x below this
+# e^r's Taylor coefficients, 1/13! down to 1/0!; the powers of two of k's bits, 0 <= k < 64
+_EXP_TAYLOR = tuple(1.0 / math.factorial(n) for n in range(13, -1, -1))
+_POW2_BITS = tuple((float(2**b), float(2**2**b)) for b in (5, 4, 3, 2, 1, 0))
 
 
 @kernel("void(f8[:, ::1])")
@@ -60,37 +66,13 @@ def _tanh_rows(values):
         y = 2.0 * (a if a < 22.0 else 22.0)
         k = (y * _INV_LN2 + _ROUND) - _ROUND
         r = (y - k * _LN2_HI) - k * _LN2_LO
-        e = 1.0 / 6227020800.0  # e^r: Taylor to r^13 / 13!, Horner's rule
-        e = e * r + 1.0 / 479001600.0
-        e = e * r + 1.0 / 39916800.0
-        e = e * r + 1.0 / 3628800.0
-        e = e * r + 1.0 / 362880.0
-        e = e * r + 1.0 / 40320.0
-        e = e * r + 1.0 / 5040.0
-        e = e * r + 1.0 / 720.0
-        e = e * r + 1.0 / 120.0
-        e = e * r + 1.0 / 24.0
-        e = e * r + 1.0 / 6.0
-        e = e * r + 0.5
-        e = e * r + 1.0
-        e = e * r + 1.0
-        # times 2^k, 0 <= k <= 64, bit by bit (powers of two: exact)
-        bit = k >= 32.0
-        e = e * (4294967296.0 if bit else 1.0)
-        k = k - (32.0 if bit else 0.0)
-        bit = k >= 16.0
-        e = e * (65536.0 if bit else 1.0)
-        k = k - (16.0 if bit else 0.0)
-        bit = k >= 8.0
-        e = e * (256.0 if bit else 1.0)
-        k = k - (8.0 if bit else 0.0)
-        bit = k >= 4.0
-        e = e * (16.0 if bit else 1.0)
-        k = k - (4.0 if bit else 0.0)
-        bit = k >= 2.0
-        e = e * (4.0 if bit else 1.0)
-        k = k - (2.0 if bit else 0.0)
-        e = e * (2.0 if k >= 1.0 else 1.0)
+        e = _EXP_TAYLOR[0]  # e^r by Horner's rule (LLVM unrolls loops over a constant tuple)
+        for c in _EXP_TAYLOR[1:]:
+            e = e * r + c
+        for bit_value, power in _POW2_BITS:  # times 2^k, bit by bit (exact)
+            bit = k >= bit_value
+            e = e * (power if bit else 1.0)
+            k = k - (bit_value if bit else 0.0)
         big = 1.0 - 2.0 / (e + 1.0)
         big = big if x >= 0.0 else -big
         flat[i] = big if a >= 0.625 else small  # NaN: small, which is NaN

@@ -54,5 +54,5 @@ def test_an_elements_tanh_does_not_depend_on_where_it_sits_in_the_array():
             part = x[start : start + length].reshape(1, -1).copy()
             kernel(part)
             assert np.array_equal(part[0], full[start : start + length])
-    for v in x[:200]:  # alone: always the scalar tail
-        assert tanh(v) == full[list(x).index(v)]
+    for i, v in enumerate(x[:200]):  # alone: always the scalar tail
+        assert tanh(v) == full[i]
