@@ -147,21 +147,17 @@ class Checkpoints:
                     size = os.fstat(fh.fileno()).st_size
             except FileNotFoundError:
                 continue
-            whole = len(head) == _SLOT_HEADER and head[:4] == _MAGIC_SLOT
-            if whole and size >= _SLOT_HEADER + int.from_bytes(head[12:20], "little"):
-                best = max(best, int.from_bytes(head[4:12], "little"))
+            header = _slot_header(head)
+            if header is not None and size >= _SLOT_HEADER + header[1]:
+                best = max(best, header[0])
         return best
 
     def write(self, evaluations: int, state: bytes) -> None:
         """Record that `evaluations` are complete, with the state to resume from."""
         if self._next is None:  # once: which slot is older, what an older layout left
             self.directory.mkdir(parents=True, exist_ok=True)
-            slots = [self._read_slot(i) for i in range(len(self._slots))]
-            newest = max(
-                (i for i in range(len(slots)) if slots[i] is not None),
-                key=lambda i: slots[i][0], default=None,
-            )  # fmt: skip
-            self._next = 0 if newest is None else 1 - newest
+            done = [-1 if slot is None else slot[0] for slot in map(self._read_slot, (0, 1))]
+            self._next = 0 if max(done) < 0 else 1 - done.index(max(done))
             self._older = self._older_layout()
         header = evaluations.to_bytes(8, "little") + len(state).to_bytes(8, "little")
         crc = zlib.crc32(state, zlib.crc32(header))
@@ -185,17 +181,26 @@ _MAGIC_SLOT = b"CSW2"
 _SLOT_HEADER = 4 + 8 + 8 + 4
 
 
+def _slot_header(head: bytes) -> tuple[int, int] | None:
+    """(evaluations, state length) from a slot file's first bytes; None if they are too few
+    for its header or another file's."""
+    if len(head) < _SLOT_HEADER or head[:4] != _MAGIC_SLOT:
+        return None
+    return int.from_bytes(head[4:12], "little"), int.from_bytes(head[12:20], "little")
+
+
 def _parse_slot(raw: bytes, path: str) -> tuple[int, bytes] | None:
     """A slot file's (evaluations, state), or None if it is torn (too short for its header
     or its length, or a CRC that does not match)."""
     if len(raw) >= 4 and raw[:4] != _MAGIC_SLOT:
         raise ValueError(f"{path}: not a curiosity-swarm checkpoint")
-    if len(raw) < _SLOT_HEADER:
+    header = _slot_header(raw)
+    if header is None:
         return None
-    length = int.from_bytes(raw[12:20], "little")
+    evaluations, length = header
     state = raw[_SLOT_HEADER : _SLOT_HEADER + length]
     if len(state) != length:
         return None
     if zlib.crc32(state, zlib.crc32(raw[4:20])) != int.from_bytes(raw[20:24], "little"):
         return None
-    return int.from_bytes(raw[4:12], "little"), state
+    return evaluations, state
