@@ -34,6 +34,7 @@ from observer.results import Pairs, RunFiles, evaluation_row
 from observer.summary import Job
 from robot_agent.agent import AgentBatch, robot_seed
 from swarm_protocol import codec
+from swarm_protocol.files import FILES_PER_RUN, allow_open_files
 from world_server.arena import Arena, CellGrid, load_arena
 from world_server.loop import WorldLoop
 from world_server.trace import FINE_CELL_UNITS, coarsen, coarsen_all
@@ -80,6 +81,9 @@ def run_arena(
         raise ValueError(f"run_arena takes jobs of one arena, got {sorted(arenas)}")
     jobs = sorted(jobs, key=lambda j: (j.fitness, j.run))
     arena = load_arena(arenas.pop())
+    # every block's files stay open while the runs go on (a recording adds its .rrd)
+    per_run = FILES_PER_RUN + (1 if record else 0)
+    allow_open_files(len(jobs), f"{len(jobs)} runs in {arena.name}", per_run=per_run)
     size = len(jobs) if config.world.mode == "shared" else BLOCK_ROBOTS
     grids = arena.grid(FINE_CELL_UNITS), arena.grid(config.metrics.cell_sides[0])
     with contextlib.ExitStack() as stack:

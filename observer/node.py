@@ -34,7 +34,7 @@ from swarm_protocol import node as znode
 from swarm_protocol.config import RunConfig, load_toml, sections
 from swarm_protocol.drops import Drops
 from swarm_protocol.errors import MessageError, SwarmError
-from swarm_protocol.files import EXIT_WRITE_FAILED, arena_label
+from swarm_protocol.files import EXIT_WRITE_FAILED, allow_open_files, arena_label
 from swarm_protocol.kept import read_traces, write_traces
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
@@ -479,6 +479,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
         fitness = setting(tables, "swarm", "fitness", args.fitness, option="--fitness")
+        # every robot's table stays open once its first row came
+        allow_open_files(args.robots, f"an observer of {args.robots} robots")
     except (SwarmError, ValueError, OSError, ConnectionError) as exc:
         print(f"observer: {exc}", file=sys.stderr)
         if session is not None:

@@ -8,6 +8,8 @@ import os
 import zlib
 from pathlib import Path
 
+from swarm_protocol.errors import SwarmError
+
 #: Exit status of a process that stopped because it could not write (disk full, read-only
 #: or missing run directory). Its last checkpoint is intact; a launcher does not restart it.
 EXIT_WRITE_FAILED = 3
@@ -37,6 +39,35 @@ def die_with_parent() -> None:
     if sys.platform.startswith("linux"):
         pr_set_pdeathsig = 1
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
+#: the files a run directory keeps open while its run goes on: ``evaluations.csv`` and the
+#: three visit files (`observer.results.RunTable`)
+FILES_PER_RUN = 4
+_SPARE_FILES = 256  # for the rest of a process: sockets, zenoh, numba's cache, recordings
+
+
+def allow_open_files(runs: int, what: str, *, per_run: int = FILES_PER_RUN) -> None:
+    """Let this process keep `runs` run directories' files open, `per_run` each: raise its
+    soft limit of open files (RLIMIT_NOFILE) to what they need, within its hard limit. Many
+    Linux machines start processes at a soft limit of 1,024, and an experiment of more than
+    about 250 runs in one process failed mid-set-up with "Too many open files". Raises
+    SwarmError, before any file is touched, if the hard limit is lower than what they need."""
+    try:
+        import resource
+    except ImportError:  # not POSIX: the limit is the platform's
+        return
+    needed = runs * per_run + _SPARE_FILES
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY or needed <= soft:
+        return
+    if hard != resource.RLIM_INFINITY and needed > hard:
+        raise SwarmError(
+            f"{what} keeps {runs} runs' files open ({needed} files with the process's own), "
+            f"but this process may open at most {hard} (`ulimit -Hn`): raise that limit, or "
+            f"run fewer runs at once"
+        )
+    resource.setrlimit(resource.RLIMIT_NOFILE, (needed, hard))
 
 
 # -- the results layout, shared by both shells ---------------------------------------------

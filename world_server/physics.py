@@ -541,11 +541,26 @@ def _advance(table, steps, set_velocities):
     return load_i64(table[_GET_ARR])
 
 
+# `_clearance_grid`'s grids by arena walls and cell: a run of 1024 isolated robots builds 32
+# Worlds of the same maze (`experiments.runner`'s blocks), and a grid took 60 ms of each
+_CLEARANCE_GRIDS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
 def _clearance_grid(arena: Arena, cell: float) -> tuple[np.ndarray, np.ndarray]:
     """Per cell of side `cell` over the arena (and two cells around it), a lower bound of the
     distance from any point of the cell to the nearest wall: the distance from the cell's
     centre, less half its diagonal. Returns the grid (x cells, y cells) and its frame
-    (x0, y0, 1 / cell): the cell of local point p is floor((p - (x0, y0)) / cell)."""
+    (x0, y0, 1 / cell): the cell of local point p is floor((p - (x0, y0)) / cell). The same
+    arrays for the same walls, bounds and cell (no caller writes them)."""
+    key = (arena.walls.shape, arena.walls.tobytes(), tuple(arena.bounds), float(cell))
+    if key not in _CLEARANCE_GRIDS:
+        if len(_CLEARANCE_GRIDS) >= 8:  # a process rarely holds more than two mazes
+            _CLEARANCE_GRIDS.clear()
+        _CLEARANCE_GRIDS[key] = _build_clearance_grid(arena, cell)
+    return _CLEARANCE_GRIDS[key]
+
+
+def _build_clearance_grid(arena: Arena, cell: float) -> tuple[np.ndarray, np.ndarray]:
     x0, y0, x1, y1 = arena.bounds
     pad = 2 * cell
     nx, ny = math.ceil((x1 - x0 + 2 * pad) / cell), math.ceil((y1 - y0 + 2 * pad) / cell)

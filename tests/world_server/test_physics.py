@@ -402,6 +402,33 @@ def test_a_cells_clearance_never_exceeds_the_distance_of_its_points_to_the_walls
             assert (grid.ravel() <= distance + 1e-9).all(), (fx, fy)
 
 
+def test_worlds_of_one_maze_share_its_clearance_grid_and_another_maze_gets_its_own():
+    """The grid is built once per maze and cell (a run of 1024 robots builds 32 Worlds): two
+    isolated Worlds of the hard maze hold the same arrays, equal to a grid built afresh; the
+    medium maze, and the hard maze with one wall moved, get grids of their own."""
+    import dataclasses
+
+    from world_server.physics import _build_clearance_grid
+
+    hard, medium = load_arena("hard"), load_arena("medium")
+    a, b = World(hard, mode="isolated").physics, World(hard, mode="isolated").physics
+    assert a._clearance is b._clearance and a._frame is b._frame
+    fresh, frame = _build_clearance_grid(hard, 1.0)
+    assert np.array_equal(a._clearance, fresh) and np.array_equal(a._frame, frame)
+    other = World(medium, mode="isolated").physics
+    assert other._clearance.shape != a._clearance.shape or not np.array_equal(
+        other._clearance, a._clearance
+    )
+    walls = hard.walls.copy()
+    walls[0, :2] += 5.0
+    moved = World(dataclasses.replace(hard, walls=walls), mode="isolated").physics
+    assert moved._clearance is not a._clearance
+    assert np.array_equal(
+        moved._clearance, _build_clearance_grid(dataclasses.replace(hard, walls=walls), 1.0)[0]
+    )
+    assert not np.array_equal(moved._clearance, a._clearance)
+
+
 @pytest.mark.parametrize("mode", ["isolated", "shared"])
 def test_a_step_without_numbas_dispatch_is_the_dispatched_step(mode):
     """`World.step` calls its kernel's machine code directly (`compiled.direct`), its
