@@ -254,7 +254,13 @@ class EpsilonMeans:
         return len(self.n)
 
     def reset(self, row: int) -> None:
-        self.load(row, np.zeros((0, self.dim)), np.zeros(0, dtype=np.int64))
+        """Robot `row` from an empty table: `load` of no centroids, without its copies of
+        nothing (once an evaluation per robot)."""
+        self._ensure(1)
+        self._scale[row] = 0.0
+        self.counts[row] = 0
+        self.n[row] = 0
+        self.overflow[row] = 0
 
     def load(self, row: int, centroids: np.ndarray, counts: np.ndarray) -> None:
         """Start robot `row` from a table (the inherited sms of the discovery fitness)."""

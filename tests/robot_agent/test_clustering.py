@@ -1,5 +1,7 @@
 """Epsilon-means (online and vectorised agree exactly), its cap, and k-means."""
 
+import copy
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -223,3 +225,24 @@ def test_vectors_of_any_dtype_or_layout_cluster_as_c_float64_ones(layout):
         assert np.array_equal(a.joined, b.joined)
     assert np.array_equal(a.counts, b.counts) and np.array_equal(a.centroids, b.centroids)
     assert a.n.min() > 1  # more than one state: the stream exercised the search
+
+
+def test_a_reset_is_a_load_of_the_empty_table_and_then_clusters_the_same():
+    """`reset` writes what `load` of no centroids writes, to every array, and the two then
+    cluster a stream the same way, bit for bit."""
+    rng = np.random.default_rng(3)
+    em = EpsilonMeans(0.4, 5, n_robots=3, max_clusters=64)
+    for x in rng.normal(size=(300, 3, 5)):
+        em.observe(x)
+    assert em.n.min() > 1
+    loaded = copy.deepcopy(em)
+    em.reset(1)
+    loaded.load(1, np.zeros((0, 5)), np.zeros(0, dtype=np.int64))
+    for name in ("centroids", "_filter", "counts", "n", "overflow", "_scale"):
+        assert np.array_equal(getattr(em, name), getattr(loaded, name)), name
+    assert em.n[1] == 0 and em.n[0] > 0
+    for x in rng.normal(size=(200, 3, 5)):
+        em.observe(x)
+        loaded.observe(x)
+        assert np.array_equal(em.joined, loaded.joined)
+    assert np.array_equal(em.centroids.view(np.uint64), loaded.centroids.view(np.uint64))
