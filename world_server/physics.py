@@ -180,15 +180,35 @@ class Physics:
     def place(self, indices: np.ndarray | list[int], xy: np.ndarray) -> None:
         """Put robots `indices` at local positions `xy` (k, 2), at rest.
 
-        A placed robot is a new pymunk body: no velocity, position correction or cached
-        contact survives from before, so a robot placed at the start pose moves exactly as a
-        robot just added there.
+        A placed robot keeps its pymunk body and disc, in chipmunk's state of a body just
+        added, so it moves exactly as a robot just added there: its disc leaves the space and
+        comes back (chipmunk drops every contact it cached for the disc, as for a new one),
+        ``cpBodyUpdatePosition`` with dt = 0 clears the position correction the solver left
+        in the body (``v_bias``, ``w_bias``; the position stays the same number), and it is
+        put down at rest. Its angle, spin and force are zero already: its moment of inertia
+        is infinite and nothing pushes it. pymunk's own objects are not touched (the discs go
+        out and in as parking moves them), so its bookkeeping and the body order stay, and
+        nothing is rebuilt: a new body and disc through pymunk, and the order made again,
+        took 73 us a robot at an evaluation end, a fifth of its cost at 1,024 runs.
         """
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        # the step after a placement is pymunk's own (`advance`), which parks nobody: every
+        # disc must be in the space for it
+        self._unpark_all()
+        lib, space = pb.lib, self.space._space
+        synced = len(self._streak) == len(self._bodies)
         for idx, p in zip(indices, xy, strict=True):
-            self._despawn(int(idx))
-            self._spawn(int(idx), p)
-        self._stale = True
+            i = int(idx)
+            (shape,) = self._require(i).shapes
+            body = self._bodies[i]._body
+            lib.cpSpaceRemoveShape(space, shape._shape)
+            lib.cpBodyUpdatePosition(body, 0.0)
+            lib.cpBodySetVelocity(body, (0.0, 0.0))
+            lib.cpBodySetPosition(body, tuple(self._offsets[i] + p))
+            lib.cpSpaceAddShape(space, shape._shape)
+            if synced:
+                self._streak[i] = 0
+        self._last = None  # its positions before the next step are pymunk's to tell
 
     def positions(self) -> np.ndarray:
         """Local positions (capacity, 2); removed robots read NaN."""

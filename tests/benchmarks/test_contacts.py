@@ -15,11 +15,14 @@ def test_one_step_from_the_same_positions_stays_within_pymunks_resolution():
 
 
 def _run(robots=6, steps=200, seed=3):
-    """Robots at full speed, turning (along walls, into corners), reset midway (pymunk's
-    bodies are made anew and change order): the positions before and after the reset."""
+    """Robots at full speed, turning (along walls, into corners), reset midway: the positions
+    before and after the reset. Robot 1 is removed and added again before the first step, so
+    pymunk's body order is not the robots' (a reset keeps the order)."""
     world = World("hard", mode="isolated")
     for _ in range(robots):
         world.add_robot()
+    world.remove_robot(1)
+    world.add_robot(index=1)
     rng = np.random.default_rng(seed)
     seen = []
     for half in range(2):
@@ -39,7 +42,7 @@ def test_a_patched_world_moves_as_pymunk_moves_it_and_the_patch_goes_away():
         world, seen = _run()
         bodies = world.physics.positions()
     assert (Physics.advance, Physics.place, Physics.ready) == (advance, place, ready)
-    assert not np.array_equal(world.physics.order_array, np.arange(6))  # reordered by the reset
+    assert not np.array_equal(world.physics.order_array, np.arange(6))  # robot 1 came last
     assert np.abs(bodies - seen[1]).max() > 1.0  # pymunk's bodies did not move with them
     for got, want in zip(seen, reference, strict=True):
         assert np.abs(got - want).max() < 1e-6  # as pymunk moves them, to its rounding

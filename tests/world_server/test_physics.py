@@ -156,6 +156,36 @@ def test_reset_robot_moves_exactly_like_a_fresh_one():
     assert np.array_equal(_drive(used, cmds), ref)
 
 
+def _switching_commands(rng, steps, n):
+    """Full-speed commands, each robot's switching together every 5-40 steps."""
+    cmd = np.zeros((steps, n, 2))
+    s = 0
+    while s < steps:
+        switch = rng.integers(5, 40)
+        cmd[s : s + switch, :, 0] = rng.choice([-1.0, 1.0], size=n)
+        cmd[s : s + switch, :, 1] = rng.choice([-20.0, 0.0, 20.0], size=n)
+        s += switch
+    return cmd
+
+
+@pytest.mark.parametrize("seed", [15, 29])
+def test_robots_reset_after_banging_into_corners_move_exactly_like_fresh_ones(seed):
+    """Ten robots of an isolated arena (parking on) driven 300 steps, then reset, move as ten
+    robots just added. These two seeds leave a robot whose last step ended in a corner with
+    the solver's position correction in its body (`Physics.place` clears it): found among
+    40 seeds x 10 robots, the only two whose next steps differ when it is not cleared."""
+    rng = np.random.default_rng(seed)
+    used = World("hard", mode="isolated")
+    used.add_robots(10)
+    for cmd in _switching_commands(rng, 300, 10):
+        used.step(cmd)
+    used.reset()
+    after = _switching_commands(rng, 80, 10)
+    fresh = World("hard", mode="isolated")
+    fresh.add_robots(10)
+    assert np.array_equal(_drive(used, after).view(np.uint64), _drive(fresh, after).view(np.uint64))
+
+
 def test_same_commands_same_trajectories_in_both_modes():
     for mode in ("isolated", "shared"):
         rng = np.random.default_rng(9)
@@ -268,25 +298,63 @@ def test_the_compiled_step_moves_robots_as_pymunks_own_api_does(mode):
     assert fast.capacity > 20 and hit_wall
 
 
-def test_shapes_replaced_by_resets_are_released():
-    """A reset replaces a robot's pymunk body and shape. pymunk keeps removed shapes until
-    its next `Space.step`; the physics steps natively when nothing changed, so it must still
-    go through `Space.step` after a change, or every reset would leak a shape."""
-    import gc
-    import weakref
-
+def test_a_reset_keeps_the_robots_body_and_disc_and_the_spaces_objects():
+    """A reset puts a robot's own body and disc back at the start (`Physics.place`): after
+    20 resets the space holds the same bodies and shapes, no more, and pymunk holds no
+    removed shape waiting for release."""
     world = World("hard")
     world.add_robots(3)
-    gone = []
+    space = world.physics.space
+    bodies, shapes = set(space.bodies), set(space.shapes)
+    (disc,) = world.physics._bodies[1].shapes
     for _ in range(20):
-        (shape,) = world.physics._bodies[1].shapes
-        gone.append(weakref.ref(shape))
-        del shape
         world.reset([1])
         for _ in range(3):
             world.step(np.array([[1.0, 5.0]] * 3))
-    gc.collect()
-    assert sum(ref() is not None for ref in gone) == 0
+    assert set(space.bodies) == bodies and set(space.shapes) == shapes
+    assert world.physics._bodies[1].shapes == {disc}
+    assert not space._removed_shapes
+
+
+def _pressed_then(mode: str, *, placed: bool, extra: int) -> np.ndarray:
+    """Robot 0 of a Physics in the medium maze, its disc a unit into the bottom wall at p:
+    with `placed`, first pressed into that wall for 20 steps (contacts cached, the solver's
+    position correction in its body), then placed at p again; else just added at p. Then
+    the same 120 steps of velocities: pressed, sliding along the wall, leaving it. `extra`
+    robots stand at the start (in an isolated arena, 9 of them make it park). Robot 0's
+    positions, step by step."""
+    from world_server.physics import Physics
+
+    arena = load_arena("medium")
+    # the bottom wall, (8, 5) to (293, 7.007), at x = 170, away from the walls that meet it
+    (bottom,) = [w for w in arena.walls if w[0] == 8.0 and w[1] == 5.0]
+    wall_y = bottom[1] + (170.0 - bottom[0]) / (bottom[2] - bottom[0]) * (bottom[3] - bottom[1])
+    p = np.array([170.0, wall_y + R - 1.0])
+    phys = Physics(arena, R, mode=mode)
+    phys.add_robot(tuple(p))
+    for _ in range(extra):
+        phys.add_robot(arena.start_xy)
+    velocity = np.zeros((1 + extra, 2))
+    if placed:
+        velocity[0] = (0.0, -1.0)
+        for _ in range(20):
+            pressed = phys.step(velocity)[0]
+        assert pressed[1] < wall_y + R + 1e-3  # it is in contact with the wall
+        phys.place([0], p[None])
+    out = []
+    for t in range(120):
+        velocity[0] = (0.0, -1.0) if t < 40 else (-1.0, -0.5) if t < 80 else (-0.5, 1.0)
+        out.append(phys.step(velocity)[0].copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize(("mode", "extra"), [("isolated", 0), ("isolated", 9), ("shared", 0)])
+def test_a_robot_placed_while_pressed_into_a_wall_moves_as_one_just_added_there(mode, extra):
+    """What the wall did to a robot does not survive its placement: no cached contact, no
+    position correction, no velocity. Bit for bit, with parking on (9 robots more) and off."""
+    placed = _pressed_then(mode, placed=True, extra=extra)
+    added = _pressed_then(mode, placed=False, extra=extra)
+    assert np.array_equal(placed.view(np.uint64), added.view(np.uint64))
 
 
 def _glancing_drive(contact, mode="isolated", steps=300):
