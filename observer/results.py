@@ -78,8 +78,27 @@ def evaluation_row(report: Any, trace: Any, *, cells_visited: int, tick: int) ->
 
 
 def format_row(values: dict, columns: Sequence[str] = COLUMNS) -> str:
-    """One CSV line; a text cell is quoted only if it needs it (the csv module's rule)."""
-    cells = [_cell(values[c]) for c in columns]
+    """One CSV line; a text cell is quoted only if it needs it (the csv module's rule). The
+    common cells (Python floats, ints, bools, plain text) are written by their exact type,
+    without `_cell`'s checks: a row is written per robot at every evaluation end."""
+    out = []
+    for c in columns:
+        v = values[c]
+        t = type(v)
+        if t is float:
+            out.append("" if v != v else repr(v))
+        elif t is int:
+            out.append(str(v))
+        elif t is bool:
+            out.append("1" if v else "0")
+        elif t is str and "," not in v and '"' not in v and "\n" not in v:
+            out.append(v)
+        else:  # anything else, or text that needs quoting
+            return _format_cells([_cell(values[c]) for c in columns])
+    return ",".join(out) + "\n"
+
+
+def _format_cells(cells: list) -> str:
     if any(isinstance(c, str) and ("," in c or '"' in c or "\n" in c) for c in cells):
         buf = io.StringIO()
         csv.writer(buf, lineterminator="\n").writerow(cells)

@@ -91,3 +91,47 @@ def test_a_row_whose_visits_never_reached_the_disk_is_not_kept(tmp_path):
     with open(table.csv, "a") as fh:  # a row without its cells (not how we write, but a
         fh.write(",".join("0" for _ in COLUMNS) + "\n")  # hand-edited file must not break it)
     assert RunTable(tmp_path / "run-00").open() == 1
+
+
+def test_a_rows_cells_by_their_exact_type_are_what_the_general_path_writes():
+    """`format_row` writes Python floats, ints, bools and plain text by their type; anything
+    else, or text that needs quoting, takes `_cell` and the csv module. Both give the same
+    line, and the csv module reads the line back: floats to the same bits, NaN as empty."""
+    import csv
+    import io
+    import math
+
+    from observer.results import _cell, _format_cells, format_row
+
+    rng = np.random.default_rng(11)
+    specials = [math.nan, math.inf, -math.inf, -0.0, 0.0, 5e-324, 1e300, 0.1 + 0.2]
+    for k in range(300):
+        row = {}
+        for j, c in enumerate(COLUMNS):
+            kind = (k + j) % 9
+            row[c] = [
+                float(rng.normal() * 10.0 ** rng.integers(-8, 8)),
+                specials[(k * 7 + j) % len(specials)],
+                int(rng.integers(-(2**62), 2**62)),
+                bool(rng.integers(2)),
+                ["accepted", "rejected", "restart"][k % 3],
+                np.bool_(rng.integers(2)),
+                np.int64(rng.integers(-1000, 1000)),
+                'a "quoted", text' if k % 2 else "two\nlines",
+                rng.integers(10),
+            ][kind]
+        line = format_row(row)
+        assert line == _format_cells([_cell(row[c]) for c in COLUMNS])
+        (cells,) = list(csv.reader(io.StringIO(line)))
+        for c, cell in zip(COLUMNS, cells, strict=True):
+            v = row[c]
+            if type(v) is float:
+                assert cell == "" if math.isnan(v) else float(cell) == v
+                if not math.isnan(v):
+                    assert math.copysign(1.0, float(cell)) == math.copysign(1.0, v)
+            elif isinstance(v, (bool, np.bool_)):
+                assert cell == ("1" if v else "0")
+            elif isinstance(v, str):
+                assert cell == v
+            else:
+                assert int(cell) == int(v)
