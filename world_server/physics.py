@@ -327,8 +327,9 @@ class Physics:
 
     def _unpark_all(self) -> None:
         """Every parked disc back in the space, before pymunk's own calls add or remove anything
-        (they must find the space as they left it). Streaks start again at `_reorder`, which
-        follows every such change."""
+        (they must find the space as they left it), and before the step after a `place`,
+        which is pymunk's own and parks nobody. Streaks start again at `_reorder`, which
+        follows every change of pymunk's; after a `place`, the placed robots' only."""
         if self._parked_now:
             space = self.space._space
             for idx in np.flatnonzero(self._parked):
