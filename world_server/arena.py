@@ -239,9 +239,12 @@ def outer_polygon(walls: np.ndarray) -> np.ndarray | None:
     encloses a region; a gap leaves no cycle at all.
     """
     verts, adj = _planar_graph(np.asarray(walls, dtype=float))
-    if len(verts) < 3:
+    # a wall shorter than the vertices' resolution (1e-6 units) is one vertex and no edge:
+    # such a vertex lies on no boundary, and must not be where the walk starts
+    linked = np.flatnonzero([len(n) > 0 for n in adj])
+    if len(linked) < 3:
         return None
-    start = int(np.lexsort((verts[:, 1], verts[:, 0]))[0])
+    start = int(linked[np.lexsort((verts[linked, 1], verts[linked, 0]))[0]])
     # Arrive at the leftmost vertex from the west; keep the unbounded face on the left.
     prev_dir = math.pi
     v = start

@@ -113,6 +113,24 @@ def test_open_outer_wall_is_rejected():
         parse_arena(bad, source="holey.json")
 
 
+def test_a_wall_shorter_than_the_vertex_resolution_is_a_clear_error_not_a_crash():
+    """A wall of 3.6e-8 units is one vertex with no edge (vertices merge within 1e-6 units):
+    it was the leftmost vertex, where the walk round the outer wall started with no way on
+    (IndexError, found by the fuzz test). It now starts at the leftmost vertex with an edge;
+    these walls close nothing, and the arena is refused with the file's name."""
+    walls = [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 1.0, 0.0], [-3.602007044794253e-08, 11, 0.0, 11]]
+    assert outer_polygon(close_gaps(np.array(walls))) is None
+    with pytest.raises(ArenaError, match=r"tiny\.json"):
+        parse_arena(dict(SQUARE, walls=walls), source="tiny.json")
+    # the same speck beside a closed square leaves the square's outer wall as it was
+    square = [[0, 0, 100, 0], [100, 0, 100, 100], [100, 100, 0, 100], [0, 100, 0, 0]]
+    speck = [[-1e-8, 50.0, -1e-9, 50.0]]
+    want = outer_polygon(np.array(square, dtype=float))
+    got = outer_polygon(np.array(square + speck, dtype=float))
+    assert want is not None and got is not None
+    assert np.array_equal(np.sort(got, axis=0), np.sort(want, axis=0))
+
+
 def test_custom_arena_loads_from_a_json_file(tmp_path):
     path = tmp_path / "square.json"
     path.write_text(json.dumps(SQUARE))
