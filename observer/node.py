@@ -463,6 +463,8 @@ def main(argv: list[str] | None = None) -> int:
     znode.setup_logging(args.log_level, "observer")
     session = None
     try:
+        # every robot's table stays open once its first row came: said before anything starts
+        allow_open_files(args.robots, f"an observer of {args.robots} robots")
         mine = load_toml(args.config) if args.config else None
         args.out.mkdir(parents=True, exist_ok=True)
         session = znode.open_session(znode.options_from_args(args, role="client"))
@@ -479,8 +481,6 @@ def main(argv: list[str] | None = None) -> int:
         )
         run, metrics, arena = parts["run"], parts["metrics"], parts["world"].arena
         fitness = setting(tables, "swarm", "fitness", args.fitness, option="--fitness")
-        # every robot's table stays open once its first row came
-        allow_open_files(args.robots, f"an observer of {args.robots} robots")
     except (SwarmError, ValueError, OSError, ConnectionError) as exc:
         print(f"observer: {exc}", file=sys.stderr)
         if session is not None:

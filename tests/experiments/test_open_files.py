@@ -66,3 +66,26 @@ def test_a_hard_limit_too_low_is_a_clear_error_before_any_run_starts(tmp_path):
     said = done.stdout
     assert "300 runs" in said and "at most 1000" in said and "ulimit -Hn" in said
     assert not list(tmp_path.rglob("evaluations.csv"))  # nothing was started
+
+
+def test_an_observer_of_more_robots_than_its_hard_limit_allows_says_so_and_starts_nothing(
+    tmp_path,
+):
+    """The observer keeps four files open per robot: with a hard limit of 1,000 files, one of
+    5,000 robots stops at once with a clear message (exit 2), before it connects to anything
+    or makes its run directory."""
+    out = tmp_path / "out"
+    child = f"""
+import resource, sys
+resource.setrlimit(resource.RLIMIT_NOFILE, (512, 1000))
+from observer.node import main
+sys.exit(main(["--run-id", "r", "--out", {str(out)!r}, "--robots", "5000",
+               "--connect", "tcp/127.0.0.1:9"]))
+"""
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [sys.executable, "-c", child], cwd=root, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2, (done.stdout, done.stderr[-2000:])
+    assert "5000 robots" in done.stderr and "at most 1000" in done.stderr
+    assert not out.exists()
