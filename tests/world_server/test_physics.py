@@ -350,8 +350,10 @@ def _pressed_then(mode: str, *, placed: bool, extra: int) -> np.ndarray:
 
 @pytest.mark.parametrize(("mode", "extra"), [("isolated", 0), ("isolated", 9), ("shared", 0)])
 def test_a_robot_placed_while_pressed_into_a_wall_moves_as_one_just_added_there(mode, extra):
-    """What the wall did to a robot does not survive its placement: no cached contact, no
-    position correction, no velocity. Bit for bit, with parking on (9 robots more) and off."""
+    """What the wall left in a robot does not survive its placement, bit for bit, with
+    parking on (9 robots more) and off. (A position correction left by a corner is the corner
+    test's above; no case found here or in 800 robots placed in contact makes a cached
+    contact show, though `place` drops those too.)"""
     placed = _pressed_then(mode, placed=True, extra=extra)
     added = _pressed_then(mode, placed=False, extra=extra)
     assert np.array_equal(placed.view(np.uint64), added.view(np.uint64))
