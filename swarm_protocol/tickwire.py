@@ -35,7 +35,7 @@ import sys
 import numpy as np
 
 from swarm_protocol import PROTOCOL_VERSION, codec
-from swarm_protocol.compiled import kernel
+from swarm_protocol.compiled import direct, kernel
 from swarm_protocol.messages import Act, Sense
 
 _NATIVE = sys.byteorder == "little"
@@ -231,7 +231,10 @@ class _Reader:
         self._floats = np.zeros(floats * k)
         self._ints = np.zeros(ints * k, dtype=np.int64)
         self._done = np.zeros(k if ints else 0, dtype=bool)
-        self._read = _read() if _NATIVE else None  # loaded (or compiled) now, not mid-run
+        # loaded (or compiled) now, not mid-run; called without numba's dispatch
+        # (`compiled.direct`), 0.5 us of every read: its arguments are this reader's own
+        # arrays, of the signature's types, and a payload of type bytes (`read` checks)
+        self._read = direct(_read()) if _NATIVE else None
 
 
 class SenseReader(_Reader):

@@ -55,30 +55,32 @@ _all = np.logical_and.reduce
 
 
 # -- events ------------------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
+# Events and commands are made on every act, so they are plain dataclasses: a frozen one's
+# __init__ costs 0.46 us here, a plain one's 0.18. Nobody changes one once it is made.
+@dataclass(slots=True)
 class Joined:
     agent_id: str
     robot_ids: tuple[int, ...]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Left:
     agent_id: str
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ActIn:
     agent_id: str
     act: Act
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Timer:
     pass
 
 
 # -- commands ----------------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Place:
     """Add the agent's robots to `shard` (a new shard first if the node has none by that id)."""
 
@@ -88,32 +90,32 @@ class Place:
     incarnation: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Remove:
     agent_id: str
     shard: int
     last: bool  # the shard has no robot left and no one will join it: let it go
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Take:
     agent_id: str
     act: Act
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Step:
     shard: int
     tick: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Send:
     agent_id: str
     tick: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Ticked:
     tick: int
 
@@ -326,6 +328,9 @@ class Clock:
 
     def _barrier_tick(self) -> int | None:
         stepping = self._stepping
+        if len(stepping) == 1:  # a shared arena, or one pool: no generator (every act)
+            for s in stepping:
+                return self.shards[s].tick
         return min(self.shards[s].tick for s in stepping) if stepping else None
 
     # -- acts --------------------------------------------------------------------------------
@@ -353,7 +358,9 @@ class Clock:
                 return
         out.append(Take(agent_id, act))
         shard.waiting.discard(agent_id)
-        if not m.finished and _all(act.done):
+        done = act.done
+        # its last robot first: one element costs 0.1 us, the reduce 1 us (every act)
+        if not m.finished and (len(done) == 0 or done[-1]) and _all(done):
             # the agent now only waits for the observer: waiting for its acts would stall
             # every other robot for the act timeout
             m.finished = True

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_protocol import PROTOCOL_VERSION
 from swarm_protocol.compiled import kernel
 from swarm_protocol.messages import Act, Sense
 from world_server.trace import Trace, VisitTracker
@@ -312,29 +313,39 @@ class WorldLoop:
         tick: int,
         incarnation: int = 0,
         position: bool = False,
+        rows: slice | None = None,
     ) -> Sense:
         """What the robots in `slots` sense for the step of `tick`: the readings and motion of
         the last step, the position where `position` (novelty's privilege), and under
-        protocol embodied the start pose of an evaluation that just began."""
+        protocol embodied the start pose of an evaluation that just began.
+
+        `rows`: the same slots as a slice, where they are consecutive (`Shards` keeps one for
+        each agent). The sense's arrays are then views of the loop's, as they are for a batch
+        of every slot: valid until the loop's next step or placement, so a caller that keeps
+        the sense copies them. A slice costs a 2-D array 0.2 us, a gather of one row 1.6."""
         if len(slots) == len(self.readings):  # every slot, in order (the runner's batch)
             readings, trans, rot, xy = self.readings, self.trans, self.rot, self.stepped_xy
         else:
-            readings, trans, rot = self.readings[slots], self.trans[slots], self.rot[slots]
-            xy = self.stepped_xy[slots] if position else None
+            at = slots if rows is None else rows
+            readings, trans, rot = self.readings[at], self.trans[at], self.rot[at]
+            xy = self.stepped_xy[at] if position else None
         start = None
         if self._began and self.protocol == "embodied":
             began = self.began[slots]
             if began.any():
                 start = np.full((len(slots), 3), np.nan)
-                rows = slots[began]
-                start[began, :2] = self.world.xy[rows]
-                start[began, 2] = self.world.heading_rad[rows]
-        return Sense(
-            tick, robot_ids, readings, trans, rot, xy if position else None, incarnation, start
-        )
+                begun = slots[began]
+                start[began, :2] = self.world.xy[begun]
+                start[began, 2] = self.world.heading_rad[begun]
+        # the named tuple built without its Python-level __new__ (a frame less, every tick)
+        return _new_tuple(Sense, (
+            tick, robot_ids, readings, trans, rot, xy if position else None, incarnation, start,
+            PROTOCOL_VERSION,
+        ))  # fmt: skip
 
 
 _NONE = np.zeros(0, np.int64)
+_new_tuple = tuple.__new__
 
 
 @kernel("i8(i8[::1], f8[:, ::1], i8[::1], i8[::1], b1[::1], i8, f8[:, ::1], i8[::1], i8[::1],"

@@ -29,6 +29,12 @@ class Hosted:
     shard: int
     slots: np.ndarray
     incarnation: int
+    rows: slice | None = None  # the slots as a slice, where they are consecutive
+
+    def __post_init__(self) -> None:
+        s = self.slots
+        if len(s) and (np.diff(s) == 1).all():
+            self.rows = slice(int(s[0]), int(s[-1]) + 1)
 
 
 class Shards:
@@ -112,7 +118,7 @@ class Shards:
         h = self.hosted[c.agent_id]
         sense = self.loops[h.shard].sense(
             h.slots, h.robot_ids, tick=c.tick, incarnation=h.incarnation,
-            position=self.send_position,
+            position=self.send_position, rows=h.rows,
         )  # fmt: skip
         self.on_sense(c.agent_id, sense)
 

@@ -162,6 +162,52 @@ def test_the_clock_says_when_every_member_has_finished():
     assert not h.clock.all_finished  # nobody left to have finished
 
 
+def test_an_agent_has_finished_only_when_every_one_of_its_robots_is_done():
+    # the clock looks at an act's last robot before it reduces them all
+    h = Harness("shared", {"a": (0, 1), "b": (2,)})
+    h.act("a", 0, done=[True, False])
+    h.act("b", 0)
+    assert not h.member("a").finished
+    h.act("a", 1, done=[False, True])
+    h.act("b", 1)
+    assert not h.member("a").finished
+    h.act("a", 2, done=[True, True])
+    assert h.member("a").finished and not h.clock.all_finished
+
+
+def test_every_agent_of_a_pool_senses_its_own_robots_wherever_its_slots_are():
+    # a pool's slots, freed by an agent that left and taken by the next: consecutive ones
+    # are read as a slice of the loop's arrays, the others gathered
+    senses = {}
+    shards = Shards(
+        World("hard", mode="isolated"), RunConfig(evaluations=3, steps=STEPS),
+        goal_radius_units=20.0, hold_commands=False, send_position=True,
+        on_sense=lambda agent, sense: senses.update({agent: sense}), on_ended=lambda e: None,
+    )  # fmt: skip
+    clock = Clock(arena_mode="isolated", own_shard_robots=8, now=0.0)
+    for event in (Joined("a", (0, 1)), Joined("b", (2, 3)), Left("a"), Joined("c", (4, 5, 6))):
+        shards.carry_out(clock.handle(event, 0.0))
+    b, c = shards.hosted["b"], shards.hosted["c"]
+    assert b.rows == slice(2, 4) and list(c.slots) == [0, 1, 4] and c.rows is None
+    rng = np.random.default_rng(3)
+    for tick in range(5):
+        for agent in ("b", "c"):
+            k = len(shards.hosted[agent].robot_ids)
+            act = Act(tick, shards.hosted[agent].robot_ids, rng.uniform(-1, 1, (k, 2)),
+                      np.zeros(k, np.int64), np.full(k, tick, np.int64),
+                      np.zeros(k, bool))  # fmt: skip
+            shards.carry_out(clock.handle(ActIn(agent, act), 0.0))
+        loop = shards.loops[b.shard]
+        for agent, h in (("b", b), ("c", c)):
+            sense = senses[agent]
+            assert sense.tick == tick + 1 and sense.robot_ids == h.robot_ids
+            np.testing.assert_array_equal(sense.readings, loop.readings[h.slots])
+            np.testing.assert_array_equal(sense.translation_units, loop.trans[h.slots])
+            np.testing.assert_array_equal(sense.rotation_deg, loop.rot[h.slots])
+            np.testing.assert_array_equal(sense.xy, loop.stepped_xy[h.slots])
+    assert np.ptp(senses["b"].xy[:, 0]) > 0  # the robots moved, each its own way
+
+
 def test_a_second_act_for_one_step_or_an_act_of_another_tick_is_dropped():
     h = Harness("shared", {"a": (0,), "b": (1,)})
     h.act("a", 0, command=(1.0, 0.0))
