@@ -172,12 +172,15 @@ class WorldNode:
 
     # -- events in, commands out ----------------------------------------------------------------
     def serve(self) -> None:
-        while not self.stopping:
+        clock = self.clock
+        while not self.stopping:  # once an event (every act): each check inline
             now = time.monotonic()
-            if now >= self.clock.next_timer():
-                self.shards.carry_out(self.clock.handle(Timer(), now))
-            self._each_second(now)
-            wait = min(max(self.clock.next_timer() - time.monotonic(), 0.0), 0.2)
+            if now >= (due := clock.next_timer()):
+                self.shards.carry_out(clock.handle(Timer(), now))
+                due = clock.next_timer()
+            if now - self._status_time >= 1.0:
+                self._each_second(now)
+            wait = min(max(due - now, 0.0), 0.2)
             try:
                 event = self.events.get(timeout=wait)
             except queue.Empty:
@@ -301,9 +304,8 @@ class WorldNode:
             self._snapshot_pub.put(codec.encode(snapshot))
 
     def _each_second(self, now: float) -> None:
-        """The status, and again the traces the observer has long left unconfirmed."""
-        if now - self._status_time < 1.0:
-            return
+        """The status, and again the traces the observer has long left unconfirmed (`serve`
+        calls it once a second)."""
         overdue = self.outbox.overdue(now)
         for robot_id, _, payload in overdue:
             self._trace_pub(robot_id).put(payload)
