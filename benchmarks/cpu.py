@@ -12,6 +12,12 @@ a second World stepped in turn, and with ``--junk-mb`` MB written between two st
 rest of a swarm's tick does to the caches), the three kinds alternated in blocks; medians.
 Run it under ``taskset -c 1``.
 
+``python -m benchmarks.cpu shell A K``: the world server's work for A agents of K robots in
+process, without zenoh: each agent's act read from its payload (`ActReader`), handed to the
+`Clock`, its commands carried out on the `Shards` (take, step, the next senses built and
+written by `SenseWriter`); then the same shards' steps alone. What a tick of the world's main
+thread costs beside its puts and its wake-ups. Run it under ``taskset -c 1``.
+
 Linux only (/proc). Figures in `docs/results/benchmarks.md`.
 """
 
@@ -177,6 +183,76 @@ def step_costs(
     }
 
 
+def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int = 300) -> dict:
+    """Microseconds a tick of the world's shell for `agents` agents of `per_agent` robots in
+    the hard maze (isolated, lockstep, `OWN_SHARD_ROBOTS`), without zenoh: every agent's act
+    read, handed to the clock and carried out, its senses written (``shell_us``, the steps
+    included); then the same shards' steps alone (``steps_us``), and what the rest costs an
+    agent (``per_agent_us``). Acts come from an `ActWriter` (not timed), with commands in
+    [-1, 1] drawn anew every 50 ticks; ``senses`` counts the payloads written."""
+    from swarm_protocol import tickwire
+    from swarm_protocol.config import RunConfig
+    from swarm_protocol.messages import Act
+    from swarm_protocol.tickwire import ActReader, ActWriter, SenseWriter
+    from world_server.clock import ActIn, Clock, Joined
+    from world_server.node import OWN_SHARD_ROBOTS
+    from world_server.shards import Shards
+    from world_server.world import World
+
+    tickwire.load()
+    run = RunConfig()
+    names = [f"agent-{a}" for a in range(agents)]
+    ids = {n: tuple(range(a * per_agent, (a + 1) * per_agent)) for a, n in enumerate(names)}
+    readers = {n: ActReader(ids[n]) for n in names}
+    writers = {n: SenseWriter(ids[n]) for n in names}
+    acts = {n: ActWriter(ids[n]) for n in names}
+    last: dict[str, int] = {}  # the tick of each agent's last sense
+    count = [0]
+
+    def on_sense(agent_id: str, sense) -> None:
+        writers[agent_id].write(sense)
+        last[agent_id] = sense.tick
+        count[0] += 1
+
+    shards = Shards(
+        World("hard", mode="isolated"), run, goal_radius_units=20.0, hold_commands=False,
+        send_position=False, on_sense=on_sense, on_ended=lambda ended: None,
+    )  # fmt: skip
+    clock = Clock(own_shard_robots=OWN_SHARD_ROBOTS)
+    for n in names:
+        shards.carry_out(clock.handle(Joined(n, ids[n]), 0.0))
+    rng = np.random.default_rng(0)
+    draws = rng.uniform(-1.0, 1.0, (64, per_agent, 2))
+    done = np.zeros(per_agent, bool)
+    spent = 0.0
+    for t in range(warmup + ticks):
+        cmd = draws[(t // 50) % len(draws)]
+        step = np.full(per_agent, t % run.steps, np.int64)
+        evaluation = np.full(per_agent, t // run.steps, np.int64)
+        for n in names:
+            act = Act(last[n], ids[n], cmd, evaluation, step, done)
+            payload = bytes(acts[n].write(act))
+            start = time.perf_counter()
+            read = readers[n].read(payload)
+            shards.carry_out(clock.handle(ActIn(n, read), time.monotonic()))
+            if t >= warmup:
+                spent += time.perf_counter() - start
+    senses = count[0]
+    loops = list(shards.loops.values())
+    start = time.perf_counter()
+    for t in range(ticks):
+        for loop in loops:
+            loop.commands[:] = draws[(t // 50) % len(draws)]  # one row per robot, or every robot
+            loop.step()
+    steps_s = time.perf_counter() - start
+    shell_us, steps_us = 1e6 * spent / ticks, 1e6 * steps_s / ticks
+    return {
+        "agents": agents, "robots_per_agent": per_agent, "ticks": ticks, "senses": senses,
+        "shards": len(loops), "shell_us": shell_us, "steps_us": steps_us,
+        "per_agent_us": (shell_us - steps_us) / agents,
+    }  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.cpu", description=__doc__.split("\n\n")[0]
@@ -193,7 +269,19 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--junk-mb", type=int, default=8)
     st.add_argument("--blocks", type=int, default=6)
     st.add_argument("--commands", choices=("bench", "uniform"), default="bench")
+    sh = sub.add_parser("shell", help="the world's per-act work in process, without zenoh")
+    sh.add_argument("agents", type=int)
+    sh.add_argument("robots_per_agent", type=int)
+    sh.add_argument("--ticks", type=int, default=3000)
     args = p.parse_args(argv)
+    if args.what == "shell":
+        r = shell_costs(args.agents, args.robots_per_agent, args.ticks)
+        print(
+            f"{r['agents']} x {r['robots_per_agent']} in {r['shards']} shard(s): "
+            f"{r['shell_us']:.1f} us a tick, the steps alone {r['steps_us']:.1f}, "
+            f"the rest {r['per_agent_us']:.1f} us an agent"
+        )
+        return 0
     if args.what == "step":
         costs = step_costs(args.junk_mb, args.blocks, commands=args.commands)
         world_mb, shapes = costs.pop("world_mb"), costs.pop("shapes")

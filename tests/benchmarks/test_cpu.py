@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from benchmarks.cpu import per_tick, step_costs, swarm_cpu, thread_cpu
+from benchmarks.cpu import per_tick, shell_costs, step_costs, swarm_cpu, thread_cpu
 
 
 def test_a_busy_thread_is_counted_by_its_name_and_the_main_thread_as_main():
@@ -49,6 +49,19 @@ def test_a_steps_cost_is_measured_for_each_kind_and_bad_commands_are_refused():
         assert figures["median_us"] == float(np.median(figures["blocks_us"]))
     with pytest.raises(ValueError, match="commands"):
         step_costs(blocks=1, steps=1, commands="random")
+
+
+def test_the_world_shell_answers_every_act_with_a_sense_and_pools_small_agents():
+    """Every agent gets its first sense and then one a tick, and agents of fewer than
+    OWN_SHARD_ROBOTS robots share a shard while bigger ones get their own, as in the world
+    server: the figures are of the real commands."""
+    small = shell_costs(3, 1, ticks=10, warmup=5)
+    assert small["senses"] == 3 * (1 + 5 + 10) and small["shards"] == 1
+    big = shell_costs(2, 32, ticks=10, warmup=5)
+    assert big["senses"] == 2 * (1 + 5 + 10) and big["shards"] == 2
+    for r in (small, big):
+        assert r["steps_us"] > 0.0 and r["shell_us"] > 0.0  # no timing compared: a test
+        assert r["per_agent_us"] == pytest.approx((r["shell_us"] - r["steps_us"]) / r["agents"])
 
 
 @pytest.mark.integration
