@@ -3,7 +3,8 @@
 ``python -m benchmarks.cpu swarm A K``: `benchmarks.swarm`'s processes (A agents of K robots,
 or with ``--null`` the null world and agents of the Zenoh ceiling), warmed up, then over a
 window of ``--seconds`` the ticks/s and each process's CPU a tick, thread by thread, from
-/proc/PID/task/TID/stat. ``--attach 'CMD {world}'`` runs a profiler on the world's pid (or
+/proc/PID/task/TID/stat, and how long each main thread waited, runnable, for a CPU
+(schedstat). ``--attach 'CMD {world}'`` runs a profiler on the world's pid (or
 ``{agent}``, the first agent's) during the window, ``--pin 0:1`` puts the world's threads on
 CPU 0 and the agents' on CPU 1 before it.
 
@@ -52,6 +53,12 @@ def thread_cpu(pid: int) -> dict[tuple[int, str], float]:
         fields = stat.rsplit(")", 1)[1].split()
         out[(int(tid), name)] = (int(fields[11]) + int(fields[12])) / _HZ
     return out
+
+
+def run_queue_wait(pid: int) -> float:
+    """Seconds the main thread of `pid` has waited, runnable, for a CPU (the kernel's
+    /proc/PID/task/PID/schedstat: time on a CPU, time waiting on a run queue, timeslices)."""
+    return int(Path(f"/proc/{pid}/task/{pid}/schedstat").read_text().split()[1]) / 1e9
 
 
 def per_tick(before: dict, after: dict, ticks: float, main_tid: int) -> dict[str, float]:
@@ -106,8 +113,10 @@ def swarm_cpu(
                 time.sleep(1.0)  # attached before the window opens
             pids = [world, *agent_pids]
             before = {pid: thread_cpu(pid) for pid in pids}
+            waited = {pid: run_queue_wait(pid) for pid in pids}
             rate = _measure(endpoint, robots, seconds, startup_s=60)
             after = {pid: thread_cpu(pid) for pid in pids}
+            waited = {pid: run_queue_wait(pid) - w for pid, w in waited.items()}
             if profiler is not None:
                 profiler.wait(timeout=max(60.0, 2 * seconds))
         finally:
@@ -121,6 +130,9 @@ def swarm_cpu(
         "world_us": sum(world_threads.values()), "world_threads_us": world_threads,
         "agents_us": [sum(a.values()) for a in agent_threads],
         "agent0_threads_us": agent_threads[0],
+        # the main threads' wait for a CPU while runnable, a tick
+        "world_main_wait_us": 1e6 * waited[world] / ticks,
+        "agents_main_wait_us": [1e6 * waited[p] / ticks for p in agent_pids],
     }  # fmt: skip
 
 
@@ -297,6 +309,11 @@ def main(argv: list[str] | None = None) -> int:
     threads = ", ".join(f"{k} {v:.0f}" for k, v in r["world_threads_us"].items())
     print(f"{r['ticks_per_s']:,.0f} ticks/s, {r['robot_steps_per_s']:,.0f} robot-steps/s")
     print(f"world: {r['world_us']:.0f} us of CPU a tick ({threads})")
+    waits = " ".join(f"{v:.0f}" for v in r["agents_main_wait_us"])
+    print(
+        f"waiting for a CPU, a tick: the world's main thread {r['world_main_wait_us']:.0f} us,"
+        f" the agents' {waits} us"
+    )
     print("agents: " + " ".join(f"{v:.0f}" for v in r["agents_us"]) + " us of CPU a tick")
     print("agent 0: " + ", ".join(f"{k} {v:.0f}" for k, v in r["agent0_threads_us"].items()))
     return 0

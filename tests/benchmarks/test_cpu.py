@@ -74,4 +74,6 @@ def test_a_null_swarms_processes_are_measured_thread_by_thread_and_stopped():
     assert len(r["agents_us"]) == 2 and min(r["agents_us"]) > 0
     assert r["world_us"] == pytest.approx(sum(r["world_threads_us"].values()))
     assert len(r["pids"]) == 3
+    assert r["world_main_wait_us"] >= 0 and len(r["agents_main_wait_us"]) == 2
+    assert min(r["agents_main_wait_us"]) >= 0
     assert not [pid for pid in r["pids"] if os.path.exists(f"/proc/{pid}")]
