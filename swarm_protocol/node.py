@@ -6,6 +6,13 @@ multicast scouting off (MIDDLEWARE.md: on by default). Every node sets shared me
 the low-latency transport with QoS off (measured: +15-40 % lockstep throughput at 64+ robots;
 the two options must match on every node). Several hosts: pass ``--listen`` / ``--connect``
 endpoints, or a zenoh json5 file (``deploy/zenoh/*.json5``) whose settings win.
+
+Each process runs zenoh's tasks on one runtime of one thread (`ONE_RUNTIME`), unless its
+environment sets ``ZENOH_RUNTIME``: by default zenoh starts five tokio runtimes, rx (two
+threads), tx, acc, app and net, and a message received crosses several of them (the thread
+whose I/O driver saw the socket ready wakes the rx runtime's, which wakes the reader), each
+hop a wake-up that costs 100-150 us of this VM's time when the cores are busy. One runtime:
+the swarm ticks 15-40% faster (docs/results/benchmarks.md, "ZENOH_RUNTIME").
 """
 
 from __future__ import annotations
@@ -33,6 +40,13 @@ from swarm_protocol.messages import ServedConfig
 from swarm_protocol.served import agree, served
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# zenoh's runtimes, in the RON syntax of its ZENOH_RUNTIME variable (zenoh-runtime's
+# `RuntimeParam`: worker_threads, max_blocking_threads, handover): every role handed over to
+# the application runtime, whose default is one worker thread
+RUNTIME_ENV = "ZENOH_RUNTIME"
+ONE_RUNTIME = (
+    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app))"
+)
 DEFAULT_CONNECT_TIMEOUT_S = 60.0
 # a node still running this long after its stop signal is stuck (`on_stop`); the launcher's
 # own grace before SIGKILL is shorter (operations.processes.stop_all: 10 s)
@@ -206,9 +220,22 @@ def _where(opts: SessionOptions) -> str:
     return f"with {opts.config_file}"
 
 
+def use_one_runtime() -> str:
+    """Set ``ZENOH_RUNTIME`` to `ONE_RUNTIME` unless the environment sets it already; return
+    what zenoh will read. Zenoh reads it once, when it first starts a runtime (the first
+    session a process opens): this is called before, by `open_session`. Children started
+    afterwards inherit it."""
+    if not os.environ.get(RUNTIME_ENV):
+        os.environ[RUNTIME_ENV] = ONE_RUNTIME
+    return os.environ[RUNTIME_ENV]
+
+
 def open_session(opts: SessionOptions) -> zenoh.Session:
     """Open a session; a failure names the endpoints it tried. A client whose router is not
-    there yet tries again every second until ``connect_timeout_s``, logging each try."""
+    there yet tries again every second until ``connect_timeout_s``, logging each try. Zenoh's
+    runtimes are `use_one_runtime`'s; a ``ZENOH_RUNTIME`` zenoh cannot read is a
+    `ValueError` that names it."""
+    runtime = use_one_runtime()
     config = build_config(opts)
     deadline = time.monotonic() + opts.connect_timeout_s
     tries = 0
@@ -237,6 +264,15 @@ def open_session(opts: SessionOptions) -> zenoh.Session:
             )
             time.sleep(min(1.0, max(0.05, left)))
             config = build_config(opts)  # a zenoh.Config is consumed by zenoh.open
+        except BaseException as exc:  # a Rust panic (pyo3's PanicException) is one
+            if type(exc).__name__ != "PanicException" or runtime == ONE_RUNTIME:
+                raise
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(
+                f"zenoh failed opening a session with {RUNTIME_ENV}={runtime!r} in the "
+                f"environment (its fields: worker_threads, max_blocking_threads, handover): "
+                f"{first}"
+            ) from None
 
 
 # -- the run's config, served by the world (swarm_protocol.served) ---------------------------
