@@ -94,7 +94,7 @@ def swarm_cpu(
     with tempfile.TemporaryDirectory() as tmp:
         procs = _start(Path(tmp), endpoint, agents, per_agent, null=null)
         try:
-            _measure(endpoint, robots, 2.0, startup_s=60 + 0.5 * agents)
+            _measure(endpoint, robots, 2.0, 60 + 0.5 * agents, procs=procs, per_agent=per_agent)
             world = procs[0].proc.pid
             # null agents follow the world; real ones too, and the spawner comes last
             agent_pids = [c.proc.pid for c in (procs[1:] if null else procs[1:-1])]

@@ -40,21 +40,27 @@ def _spawn(args: list[str], log: Path) -> Child:
     return child
 
 
-def _measure(endpoint: str, robots: int, seconds: float, startup_s: float) -> float:
-    """Mean ticks/s reported by the world's status once all robots joined."""
+def _measure(
+    endpoint: str, robots: int, seconds: float, startup_s: float,
+    procs: list[Child] | None = None, per_agent: int = 1,
+) -> float:  # fmt: skip
+    """Mean ticks/s reported by the world's status once all robots joined. A swarm that does
+    not come up by `startup_s` (or, given its `procs`, loses one on the way) is a
+    RuntimeError that says how many robots joined and, given `procs`, the last log lines of
+    every process that exited and of the first agents that did not join (`_not_up`)."""
     q: queue.SimpleQueue = queue.SimpleQueue()
     session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
     try:
         sub = session.declare_subscriber(Keys(RUN_ID).status, lambda s: q.put(s.payload.to_bytes()))
         deadline = time.monotonic() + startup_s
-        start = None
+        start = status = None
         while True:
             try:
                 status = codec.decode(
                     q.get(timeout=max(0.1, deadline - time.monotonic())), "status"
                 )
             except queue.Empty:
-                raise RuntimeError("the swarm did not come up") from None
+                raise RuntimeError(_not_up(procs or [], status, robots, per_agent)) from None
             assert isinstance(status, WorldStatus)
             if start is None and len(status.robot_ids) >= robots:
                 start = (time.monotonic(), status.tick)
@@ -62,8 +68,10 @@ def _measure(endpoint: str, robots: int, seconds: float, startup_s: float) -> fl
                 elapsed = time.monotonic() - start[0]
                 sub.undeclare()
                 return (status.tick - start[1]) / elapsed
-            if start is None and time.monotonic() > deadline:
-                raise RuntimeError("the swarm did not come up")
+            if start is None and (
+                time.monotonic() > deadline or not all(p.alive for p in procs or [])
+            ):
+                raise RuntimeError(_not_up(procs or [], status, robots, per_agent))
     finally:
         session.close()
 
@@ -162,7 +170,9 @@ def bench_point(agents: int, per_agent: int, *, null: bool, seconds: float = 8.0
     with tempfile.TemporaryDirectory() as tmp:
         procs = _start(Path(tmp), endpoint, agents, per_agent, null=null)
         try:
-            ticks = _measure(endpoint, robots, seconds, startup_s=60 + 0.5 * agents)
+            ticks = _measure(
+                endpoint, robots, seconds, 60 + 0.5 * agents, procs=procs, per_agent=per_agent
+            )
             return ticks * robots
         finally:
             stop_all(procs[::-1], grace_s=15)
@@ -238,15 +248,36 @@ def _memory(procs: list) -> dict:
     }
 
 
-def _not_up(procs: list[Child], status, agents: int) -> str:
-    """Why the soak's swarm did not come up: how many robots joined, and the end of the log of
-    every process that exited."""
-    lines = [f"the soak swarm did not come up: {len(status.robot_ids)} of {agents} robots joined"]
-    for p in procs:
-        if not p.alive:
-            tail = p.log.read_text(errors="replace").splitlines()[-5:]
-            lines.append(f"{p.name} exited ({p.proc.returncode}): " + " | ".join(tail))
+def _not_up(
+    procs: list[Child], status, robots: int, per_agent: int = 1, *, what: str = "the swarm",
+    show: int = 3,
+) -> str:  # fmt: skip
+    """Why a swarm did not come up: how many robots joined (by the world's last status, if
+    one came), the end of the log of every process that exited, and, if none did, of the
+    first `show` agents whose robots had not joined (agent ``agent-i`` hosts robots
+    ``i * per_agent`` ..)."""
+    if status is None:
+        lines = [f"{what} did not come up: no status from the world"]
+    else:
+        lines = [f"{what} did not come up: {len(status.robot_ids)} of {robots} robots joined"]
+    exited = [p for p in procs if not p.alive]
+    for p in exited:
+        lines.append(f"{p.name} exited ({p.proc.returncode}): " + " | ".join(_tail(p)))
+    if not exited and status is not None:
+        joined = set(status.robot_ids)
+        missing = sorted({r // per_agent for r in range(robots) if r not in joined})
+        by_name = {p.name: p for p in procs}
+        for i in missing[:show]:
+            if (p := by_name.get(f"agent-{i}")) is not None:
+                lines.append(f"{p.name} has not joined: " + " | ".join(_tail(p)))
     return "\n".join(lines)
+
+
+def _tail(child: Child, n: int = 5) -> list[str]:
+    try:
+        return child.log.read_text(errors="replace").splitlines()[-n:]
+    except OSError:
+        return ["(no log)"]
 
 
 def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
@@ -283,7 +314,7 @@ def soak_rows(quick: bool, *, agents: int = 128, minutes: float = 10.0):
                         mem0 = _memory(procs)
                         tick0 = status.tick
                     elif now > deadline or not all(p.alive for p in procs):
-                        raise RuntimeError(_not_up(procs, status, agents))
+                        raise RuntimeError(_not_up(procs, status, agents, what="the soak swarm"))
                     continue
                 samples.append((now - started, status))
                 if len(samples) % 10 == 0 or now - started >= minutes * 60:
