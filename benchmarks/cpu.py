@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.swarm import _free_endpoint, _measure, _start
+from benchmarks.swarm import _free_endpoint, _measure, _rss_mb, _start
 from operations.processes import stop_all
 
 _HZ = os.sysconf("SC_CLK_TCK")
@@ -73,10 +73,6 @@ def per_tick(before: dict, after: dict, ticks: float, main_tid: int) -> dict[str
             name = "main" if key[0] == main_tid else key[1]
             out[name] = out.get(name, 0.0) + 1e6 * spent / ticks
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
-
-
-def _resident_mb() -> float:
-    return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
 def _pin(pid: int, cpus: set[int]) -> None:
@@ -154,9 +150,9 @@ def step_costs(
         return w
 
     worlds = [world(), world()]  # the kernels loaded, the maze's grids built
-    resident = _resident_mb()
+    resident = _rss_mb(os.getpid())
     more = [world() for _ in range(4)]
-    world_mb = (_resident_mb() - resident) / len(more)
+    world_mb = (_rss_mb(os.getpid()) - resident) / len(more)
     shapes = len(more[0].physics.space.shapes)
     del more
     rng = np.random.default_rng(seed)
@@ -297,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "step":
         costs = step_costs(args.junk_mb, args.blocks, commands=args.commands)
         world_mb, shapes = costs.pop("world_mb"), costs.pop("shapes")
-        print(f"a 64-robot World: {shapes} pymunk shapes, {world_mb:.2f} MB resident")
+        print(f"a 64-robot World: {shapes} pymunk shapes, {world_mb:.2f} MiB resident")
         for kind, figures in costs.items():
             blocks = " ".join(f"{v:.1f}" for v in figures["blocks_us"])
             print(f"{kind:>16}: median {figures['median_us']:.1f} us a step ({blocks})")

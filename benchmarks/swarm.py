@@ -48,6 +48,7 @@ def _measure(
     not come up by `startup_s` (or, given its `procs`, loses one on the way) is a
     RuntimeError that says how many robots joined and, given `procs`, the last log lines of
     every process that exited and of the first agents that did not join (`_not_up`)."""
+    procs = procs or []
     q: queue.SimpleQueue = queue.SimpleQueue()
     session = znode.open_session(znode.SessionOptions("client", connect=(endpoint,)))
     try:
@@ -60,7 +61,7 @@ def _measure(
                     q.get(timeout=max(0.1, deadline - time.monotonic())), "status"
                 )
             except queue.Empty:
-                raise RuntimeError(_not_up(procs or [], status, robots, per_agent)) from None
+                raise RuntimeError(_not_up(procs, status, robots, per_agent)) from None
             assert isinstance(status, WorldStatus)
             if start is None and len(status.robot_ids) >= robots:
                 start = (time.monotonic(), status.tick)
@@ -68,10 +69,8 @@ def _measure(
                 elapsed = time.monotonic() - start[0]
                 sub.undeclare()
                 return (status.tick - start[1]) / elapsed
-            if start is None and (
-                time.monotonic() > deadline or not all(p.alive for p in procs or [])
-            ):
-                raise RuntimeError(_not_up(procs or [], status, robots, per_agent))
+            if start is None and (time.monotonic() > deadline or not all(p.alive for p in procs)):
+                raise RuntimeError(_not_up(procs, status, robots, per_agent))
     finally:
         session.close()
 

@@ -10,7 +10,7 @@ zenoh here: the world server's node is the shell, and tests drive it directly.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,7 +29,7 @@ class Hosted:
     shard: int
     slots: np.ndarray
     incarnation: int
-    rows: slice | None = None  # the slots as a slice, where they are consecutive
+    rows: slice | None = field(default=None, init=False)  # the slots as a slice, if consecutive
 
     def __post_init__(self) -> None:
         s = self.slots

@@ -32,16 +32,16 @@ router.close()
 """
 
 
-def _run(env_value: str | None, script: str = _EXCHANGE) -> subprocess.CompletedProcess:
+def _run(env_value: str | None, *args: str) -> subprocess.CompletedProcess:
+    """`python args...` (by default the exchange above) with ZENOH_RUNTIME set to
+    `env_value`, or unset, and Rust's backtraces off."""
     env = {k: v for k, v in os.environ.items() if k != znode.RUNTIME_ENV}
     if env_value is not None:
         env[znode.RUNTIME_ENV] = env_value
+    env["RUST_BACKTRACE"] = "0"
+    args = args or ("-c", _EXCHANGE, f"tcp/127.0.0.1:{free_port()}")
     return subprocess.run(
-        [sys.executable, "-c", script, f"tcp/127.0.0.1:{free_port()}"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
+        [sys.executable, *args], env=env, capture_output=True, text=True, timeout=60
     )
 
 
@@ -63,17 +63,8 @@ def test_a_node_runs_zenoh_on_one_runtime_unless_its_environment_sets_one():
 
 def test_a_zenoh_runtime_setting_zenoh_cannot_read_stops_a_node_naming_it():
     bad = "(rx: (bogus: 1))"
-    env = {k: v for k, v in os.environ.items() if k != znode.RUNTIME_ENV}
-    env[znode.RUNTIME_ENV] = bad
-    env["RUST_BACKTRACE"] = "0"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    done = subprocess.run(
-        [sys.executable, "-m", "world_server", "--run-id", "rt", "--listen", endpoint],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    done = _run(bad, "-m", "world_server", "--run-id", "rt", "--listen", endpoint)
     assert done.returncode == 2
     last = done.stderr.strip().splitlines()[-1]
     assert last.startswith("world_server: zenoh failed opening a session with ZENOH_RUNTIME=")
