@@ -12,7 +12,8 @@ environment sets ``ZENOH_RUNTIME``: by default zenoh starts five tokio runtimes,
 threads), tx, acc, app and net, and a message received crosses several of them (the thread
 whose I/O driver saw the socket ready wakes the rx runtime's, which wakes the reader), each
 hop a wake-up that costs 100-150 us of this VM's time when the cores are busy. One runtime:
-the swarm ticks 15-40% faster (docs/results/benchmarks.md, "ZENOH_RUNTIME").
+lockstep swarms tick 3-35% faster, their null ceilings 13-54% (docs/results/benchmarks.md,
+"ZENOH_RUNTIME").
 """
 
 from __future__ import annotations
