@@ -313,14 +313,17 @@ class AgentNode:
             self.keys.agent_alive(self.agent_id, robots)
         )
         self._publish_outbox()
+        # what every tick uses, fetched once: in a swarm each attribute a tick reads is a
+        # cache miss (benchmarks.md, "an agent's tick without its glue")
+        recv, put, control = self._sense_sub.recv, self._act_pub.put, self._control
         while not self.stopping:
             try:
-                sample = self._sense_sub.recv()
+                sample = recv()
             except zenoh.ZError:
                 return  # the session was closed: we are stopping
             payload = sample.payload.to_bytes()
             # each check made inline first: a call costs an agent of a swarm 10-20 us a tick
-            if not self._control.empty():
+            if not control.empty():
                 self._handle_control()
             if (now := time.monotonic()) >= self._resend_at:
                 self._resend_overdue(now)
@@ -328,7 +331,12 @@ class AgentNode:
             if turn.eligible and self._placing is None and self._incarnation is not None:
                 # the common turn, compiled
                 sense, out, reports = turn.turn(payload, self._incarnation)
+                if sense is None and out is not None:
+                    # nothing but the common turn ran: no report, trace or end is due
+                    put(out)
+                    continue
             if out is None:
+                turn.unbind()  # the Python path may replace an array the turn has bound
                 if sense is None:
                     try:
                         # its arrays are the reader's, valid until the next read: the turn is
@@ -343,7 +351,7 @@ class AgentNode:
                     continue
                 act, reports = self.agent.act(sense, copy=False)  # encoded at once
                 out = self._acts.write(act)
-            self._act_pub.put(out)
+            put(out)
             if reports:
                 self._checkpoint(reports, sense)
                 self._publish_outbox()

@@ -28,16 +28,12 @@ def _turned(agent):
     return CompiledTurn(agent, tickwire.SenseReader(ids), tickwire.ActWriter(ids))
 
 
-@pytest.mark.parametrize("fitness", ["curiosity", "discovery"])
-@pytest.mark.parametrize("ids", [(0,), (4, 5, 6)])
-def test_the_compiled_turn_writes_the_python_paths_bytes_every_tick(fitness, ids):
-    """Two agents of the same seeds: one on the Python path drives a World, the other is
-    handed the same senses as payloads. Their acts are the same bytes every tick, across
-    evaluation ends, and so are their reports, their cluster tables at the end and the traces
-    of their recorded evaluations."""
-    plain, fast = _pair(ids, fitness, record_sms_every=2)
+def _drive(plain, fast, between=lambda tick, turn: None):
+    """`plain` on the Python path drives a World; `fast`'s compiled turn is handed the same
+    senses as payloads (`between(tick, turn)` runs before each of its turns). Asserts the
+    same act bytes every tick; returns (the reports of each, the turns compiled, the ticks)."""
     turn = _turned(fast)
-    assert turn.eligible and fast._recording
+    ids = plain.robot_ids
     k, steps = len(ids), plain.config.steps
     world = World("hard")
     world.add_robots(k)
@@ -48,6 +44,7 @@ def test_the_compiled_turn_writes_the_python_paths_bytes_every_tick(fitness, ids
         act, reports = plain.act(sense)
         plain_reports += reports
         expected = bytes(act_out.write(act))
+        between(tick, turn)
         got_sense, payload, reports = turn.turn(bytes(sense_out.write(sense)), 7)
         fast_reports += reports
         assert payload is not None and bytes(payload) == expected, tick
@@ -61,19 +58,78 @@ def test_the_compiled_turn_writes_the_python_paths_bytes_every_tick(fitness, ids
             world.reset(np.flatnonzero(ends))
             readings = world.sense()
         sense = Sense(tick + 1, ids, readings, res.translation_units, res.rotation_deg, None, 7)
-    assert fast.finished and len(plain_reports) == k * plain.config.evaluations
-    assert fast_reports == plain_reports
-    # every turn but those that ended an evaluation (each ends all robots' at once) compiled
-    assert compiled == tick + 1 - plain.config.evaluations
+    return plain_reports, fast_reports, compiled, tick + 1
+
+
+def _same_state(plain, fast):
     assert fast.step == plain.step and fast._pending == plain._pending
-    for row in range(k):
+    for row in range(plain.k):
         for a, b in zip(plain.clusters.table(row), fast.clusters.table(row), strict=True):
             np.testing.assert_array_equal(a, b)
         assert plain.get_state(row) == fast.get_state(row)
+
+
+@pytest.mark.parametrize("fitness", ["curiosity", "discovery"])
+@pytest.mark.parametrize("ids", [(0,), (4, 5, 6)])
+def test_the_compiled_turn_writes_the_python_paths_bytes_every_tick(fitness, ids):
+    """Two agents of the same seeds: one on the Python path drives a World, the other is
+    handed the same senses as payloads. Their acts are the same bytes every tick, across
+    evaluation ends, and so are their reports, their cluster tables at the end and the traces
+    of their recorded evaluations."""
+    plain, fast = _pair(ids, fitness, record_sms_every=2)
+    assert CompiledTurn(fast, tickwire.SenseReader(ids), tickwire.ActWriter(ids)).eligible
+    assert fast._recording
+    k = len(ids)
+    plain_reports, fast_reports, compiled, ticks = _drive(plain, fast)
+    assert fast.finished and len(plain_reports) == k * plain.config.evaluations
+    assert fast_reports == plain_reports
+    # every turn but those that ended an evaluation (each ends all robots' at once) compiled
+    assert compiled == ticks - plain.config.evaluations
+    # the clusterer grew its tables on the way (16 centroids a robot at first): the turn
+    # bound its new arrays
+    assert fast.clusters.centroids.shape[1] > 16
+    _same_state(plain, fast)
     # the recorded evaluations' clusters, step by step (their traces)
     assert len(plain.sms_traces) == len(fast.sms_traces) == 2 * k
     for a, b in zip(plain.sms_traces, fast.sms_traces, strict=True):
         assert codec.encode(a) == codec.encode(b)
+
+
+def test_tables_grown_between_turns_are_the_ones_the_turn_fills():
+    """The clusterer's tables replaced between two turns, by another caller (as the Python
+    path's `EpsilonMeans.observe` does): the turn binds the new arrays, or the clusters it
+    found would go to the old ones and the acts part from the Python path's."""
+    plain, fast = _pair((0, 1), "curiosity", evaluations=2)
+
+    def grow(tick, turn):
+        if tick in (10, 75):
+            fast.clusters._ensure(fast.clusters.centroids.shape[1] + 1)
+
+    plain_reports, fast_reports, _, _ = _drive(plain, fast, grow)
+    assert fast_reports == plain_reports and fast.finished
+    _same_state(plain, fast)
+
+
+def test_a_new_binding_is_checked_before_the_kernel_reads_it():
+    """The turn calls the kernel without numba's type checks once a binding has passed them:
+    an array its owner replaced by one of another type, announced with `unbind`, is checked
+    again and refused (the Python path from then on), never read as the old type."""
+    _, fast = _pair((0,), "curiosity", evaluations=1)
+    turn = _turned(fast)
+    world = World("hard")
+    world.add_robots(1)
+    sense = Sense(0, (0,), world.sense(), np.zeros(1), np.zeros(1), None, 7)
+    payload = bytes(tickwire.SenseWriter((0,)).write(sense))
+    calls = []
+    for _ in range(5):
+        calls.append(turn._call)
+        sense, out, _ = turn.turn(payload, 7)
+        assert sense is None and out is turn.writer._buf
+    assert calls[0] is None and calls[1:] == [turn._direct] * 4  # checked once, then direct
+    fast.genomes = fast.genomes.astype(np.float32)  # what no code of ours does
+    turn.unbind()
+    assert turn.turn(payload, 7) == (None, None, [])  # refused at the check
+    assert turn._kernel is None  # and the Python path's from now
 
 
 def test_a_sense_of_another_incarnation_is_read_and_changes_nothing():
