@@ -165,16 +165,13 @@ class CompiledTurn:
             self._kernel = self._call = None
             return None, None, []
         a.step = step  # unchanged by a turn that only read or declined
+        if largest >= self._centroids.shape[1]:  # as `EpsilonMeans.observe`: room for more
+            a.clusters._ensure(largest + 1)  # new tables: the next turn binds them
         if status == WRITTEN:
             a._pending = True
             self._call = self._direct  # the binding checked: no dispatch from now
-            if largest >= self._centroids.shape[1]:  # as `EpsilonMeans.observe`: room for more
-                a.clusters._ensure(largest + 1)
             return None, self.writer._buf, []
         self._call = None  # Python may run from here, and replace an array
-        c = a.clusters
-        if largest >= c.centroids.shape[1]:
-            c._ensure(largest + 1)
         if status == DECLINED:
             return None, None, []
         sense = self.reader.sense_of(tick, inc, layout)

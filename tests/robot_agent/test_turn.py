@@ -28,11 +28,12 @@ def _turned(agent):
     return CompiledTurn(agent, tickwire.SenseReader(ids), tickwire.ActWriter(ids))
 
 
-def _drive(plain, fast, between=lambda tick, turn: None):
+def _drive(plain, fast, between=lambda tick: None):
     """`plain` on the Python path drives a World; `fast`'s compiled turn is handed the same
-    senses as payloads (`between(tick, turn)` runs before each of its turns). Asserts the
+    senses as payloads (`between(tick)` runs before each of its turns). Asserts the
     same act bytes every tick; returns (the reports of each, the turns compiled, the ticks)."""
     turn = _turned(fast)
+    assert turn.eligible
     ids = plain.robot_ids
     k, steps = len(ids), plain.config.steps
     world = World("hard")
@@ -44,7 +45,7 @@ def _drive(plain, fast, between=lambda tick, turn: None):
         act, reports = plain.act(sense)
         plain_reports += reports
         expected = bytes(act_out.write(act))
-        between(tick, turn)
+        between(tick)
         got_sense, payload, reports = turn.turn(bytes(sense_out.write(sense)), 7)
         fast_reports += reports
         assert payload is not None and bytes(payload) == expected, tick
@@ -77,7 +78,6 @@ def test_the_compiled_turn_writes_the_python_paths_bytes_every_tick(fitness, ids
     evaluation ends, and so are their reports, their cluster tables at the end and the traces
     of their recorded evaluations."""
     plain, fast = _pair(ids, fitness, record_sms_every=2)
-    assert CompiledTurn(fast, tickwire.SenseReader(ids), tickwire.ActWriter(ids)).eligible
     assert fast._recording
     k = len(ids)
     plain_reports, fast_reports, compiled, ticks = _drive(plain, fast)
@@ -101,7 +101,7 @@ def test_tables_grown_between_turns_are_the_ones_the_turn_fills():
     found would go to the old ones and the acts part from the Python path's."""
     plain, fast = _pair((0, 1), "curiosity", evaluations=2)
 
-    def grow(tick, turn):
+    def grow(tick):
         if tick in (10, 75):
             fast.clusters._ensure(fast.clusters.centroids.shape[1] + 1)
 
