@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -40,7 +43,14 @@ def test_a_busy_thread_is_counted_by_its_name_and_the_main_thread_as_main():
 
 
 def test_a_steps_cost_is_measured_for_each_kind_and_bad_commands_are_refused():
-    costs = step_costs(junk_mb=1, blocks=2, steps=10)
+    # in a process of its own, as the command runs it: in this one, four Worlds may fit in
+    # memory that earlier tests freed, and add nothing to its resident size
+    code = (
+        "import json; from benchmarks.cpu import step_costs; "
+        "print(json.dumps(step_costs(junk_mb=1, blocks=2, steps=10)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    costs = json.loads(out.stdout.splitlines()[-1])
     assert costs.pop("shapes") > 64 and costs.pop("world_mb") > 0  # 64 discs and walls
     assert set(costs) == {"alone", "two_worlds", "1_mb_between"}
     for figures in costs.values():
