@@ -15,8 +15,8 @@ Run it under ``taskset -c 1``.
 
 ``python -m benchmarks.cpu shell A K``: the world server's work for A agents of K robots in
 process, without zenoh: each agent's act read from its payload (`ActReader`), handed to the
-`Clock`, its commands carried out on the `Shards` (take, step, the next senses built and
-written by `SenseWriter`); then the same shards' steps alone. What a tick of the world's main
+`Clock`, its commands carried out on the `Shards` (take, step, the next senses written as
+the node's `Shards` write them); then the same shards' steps alone. What a tick of the world's main
 thread costs beside its puts and its wake-ups. Run it under ``taskset -c 1``.
 
 Linux only (/proc). Figures in `docs/results/benchmarks.md`.
@@ -201,7 +201,7 @@ def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int =
     from swarm_protocol import tickwire
     from swarm_protocol.config import RunConfig
     from swarm_protocol.messages import Act
-    from swarm_protocol.tickwire import ActReader, ActWriter, SenseWriter
+    from swarm_protocol.tickwire import ActReader, ActWriter
     from world_server.clock import ActIn, Clock, Joined
     from world_server.node import OWN_SHARD_ROBOTS
     from world_server.shards import Shards
@@ -212,19 +212,15 @@ def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int =
     names = [f"agent-{a}" for a in range(agents)]
     ids = {n: tuple(range(a * per_agent, (a + 1) * per_agent)) for a, n in enumerate(names)}
     readers = {n: ActReader(ids[n]) for n in names}
-    writers = {n: SenseWriter(ids[n]) for n in names}
     acts = {n: ActWriter(ids[n]) for n in names}
-    last: dict[str, int] = {}  # the tick of each agent's last sense
     count = [0]
 
-    def on_sense(agent_id: str, sense) -> None:
-        writers[agent_id].write(sense)
-        last[agent_id] = sense.tick
+    def on_payload(agent_id: str, payload) -> None:  # the node puts it
         count[0] += 1
 
     shards = Shards(
         World("hard", mode="isolated"), run, goal_radius_units=20.0, hold_commands=False,
-        send_position=False, on_sense=on_sense, on_ended=lambda ended: None,
+        send_position=False, on_payload=on_payload, on_ended=lambda ended: None,
     )  # fmt: skip
     clock = Clock(own_shard_robots=OWN_SHARD_ROBOTS)
     for n in names:
@@ -238,7 +234,7 @@ def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int =
         step = np.full(per_agent, t % run.steps, np.int64)
         evaluation = np.full(per_agent, t // run.steps, np.int64)
         for n in names:
-            act = Act(last[n], ids[n], cmd, evaluation, step, done)
+            act = Act(clock.members[n].sent_tick, ids[n], cmd, evaluation, step, done)
             payload = bytes(acts[n].write(act))
             start = time.perf_counter()
             read = readers[n].read(payload)

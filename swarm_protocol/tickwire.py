@@ -286,6 +286,9 @@ class ActReader(_Reader):
         k = len(self.robot_ids)
         self._commands = self._floats.reshape(k, 2)
         self._evaluation, self._step = self._ints[:k], self._ints[k:]
+        # an act whose commands are this array was read into this reader's own arrays: they
+        # are of the act's types and layouts (`WorldLoop.take_act`, unchecked)
+        self.own_commands = self._commands
 
     def read(self, payload: bytes) -> Act:
         """The act in `payload`; raises `MessageError` as `codec.decode` does."""
@@ -387,6 +390,44 @@ def _write_sense(out, at, tick, inc, readings, trans, rot, xy, pose):
     return True
 
 
+@kernel("b1(u1[::1], i8[::1], i8, i8, i8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1])")
+def _write_sense_rows(out, at, tick, inc, slots, readings, trans, rot, xy):
+    """Fill a sense's template of layout 0, or of layout 1 where `xy` has rows (the
+    position), with the rows `slots` of a world's arrays (N robots: readings (N, 8),
+    translation, rotation (N,), position (N, 2) or (0, 2)); False (writing nothing) if they do
+    not fit it. The sense's floats are `_write_sense`'s, gathered here."""
+    k, n = slots.shape[0], trans.shape[0]
+    size = 10 * k + (2 * k if xy.shape[0] else 0)
+    if (
+        tick < 0 or inc < 0 or readings.shape[0] != n or readings.shape[1] != 8
+        or rot.shape[0] != n or (xy.shape[0] != n and xy.shape[0] != 0) or xy.shape[1] != 2
+        or at[2] + 8 * size != out.shape[0]
+    ):  # fmt: skip
+        return False
+    for j in range(k):
+        if slots[j] < 0 or slots[j] >= n:
+            return False
+    for p, value in ((at[0], tick), (at[1], inc)):  # uint 64, big-endian
+        t = value
+        for j in range(8):
+            out[p + 7 - j] = t & 0xFF
+            t >>= 8
+    p = at[2]
+    parts = (  # the bytes of each part, and of one robot's row of it
+        (readings.reshape(-1).view(np.uint8), 64), (trans.view(np.uint8), 8),
+        (rot.view(np.uint8), 8), (xy.reshape(-1).view(np.uint8), 16),
+    )  # fmt: skip
+    for raw, row in parts:
+        if raw.shape[0] == 0:  # no position
+            continue
+        for j in range(k):
+            at_row = slots[j] * row
+            for b in range(row):
+                out[p + b] = raw[at_row + b]
+            p += row
+    return True
+
+
 class ActWriter:
     """An agent's acts as payloads, for its robots `robot_ids` (module docstring).
 
@@ -438,6 +479,7 @@ class SenseWriter:
             self._templates.append((buf, at, np.frombuffer(buf, dtype=np.uint8)))
         self._no_xy, self._no_pose = np.zeros((0, 2)), np.zeros((0, 3))
         self._write = _write_sense() if _NATIVE else None
+        self._rows = direct(_write_sense_rows()) if _NATIVE else None
 
     def write(self, sense: Sense) -> bytes | bytearray:
         xy, pose = sense.xy, sense.start_pose
@@ -457,8 +499,30 @@ class SenseWriter:
                 pass
         return codec.encode(sense)
 
+    def write_rows(
+        self, tick: int, incarnation: int, slots: np.ndarray, readings: np.ndarray,
+        translation: np.ndarray, rotation: np.ndarray, xy: np.ndarray | None = None,
+    ) -> bytearray | None:  # fmt: skip
+        """The sense of the rows `slots` of a world's arrays (with no start pose): what
+        `write` makes of ``WorldLoop.sense``'s sense of those slots, without making it; None
+        where the template does not fit (then `write` a sense).
+
+        Called without numba's dispatch (`compiled.direct`), for the world's loop: its
+        arguments must be of the kernel's types and layouts, as the loop's arrays are
+        (`world_server.shards` checks them after each step): int ticks, int64 `slots`, and
+        C-contiguous float64 arrays, one row per robot of the World."""
+        if self._rows is None:
+            return None
+        buf, at, out = self._templates[xy is not None]
+        if self._rows(
+            out, at, tick, incarnation, slots, readings, translation, rotation,
+            self._no_xy if xy is None else xy,
+        ):  # fmt: skip
+            return buf
+        return None
+
 
 def load() -> None:
     """Load (or compile) the readers' and writers' kernels now, before the first tick."""
     if _NATIVE:
-        _read(), _write_act(), _write_sense()
+        _read(), _write_act(), _write_sense(), _write_sense_rows()

@@ -175,6 +175,9 @@ class Clock:
         self.members: dict[str, Member] = {}
         self.robots: set[int] = set()  # every robot in the run, placed or waiting for the start
         self._finished = 0  # members whose robots did all their evaluations
+        # every member's robots did all their evaluations: no shard steps again (`_recount`;
+        # an attribute, not a property: the node looks at it after every event)
+        self.all_finished = False
         self.shards: dict[int, Shard] = {SHARED: Shard()} if self.shared else {}
         self._next_shard = SHARED + 1
         self._pool: int | None = None  # an isolated arena's shard for agents of few robots
@@ -199,11 +202,6 @@ class Clock:
     def agent_ids(self) -> list[str]:
         return sorted([*self.members, *self._queued])
 
-    @property
-    def all_finished(self) -> bool:
-        """Every member's robots did all their evaluations: no shard steps again."""
-        return bool(self.members) and self._finished == len(self.members)
-
     def next_timer(self) -> float:
         """When the node should hand in the next `Timer` (if no event comes first)."""
         if not self.started:
@@ -211,16 +209,27 @@ class Clock:
         return self._housekeeping_at if self.lockstep else self._next_tick
 
     def handle(self, event: Joined | Left | ActIn | Timer, now: float) -> list[Command]:
-        out: list[Command] = []
         if isinstance(event, ActIn):
-            self._act(event.agent_id, event.act, now, out)
-        elif isinstance(event, Joined):
+            return self.act(event.agent_id, event.act, now)
+        out: list[Command] = []
+        if isinstance(event, Joined):
             self._join(event.agent_id, event.robot_ids, now, out)
         elif isinstance(event, Left):
             self._leave(event.agent_id, out)
         else:
             self._timer(now, out)
-        if self.started and self.lockstep:
+        # with no shard to look at, nothing can step and the barrier has not moved (only a
+        # change `_touch` records moves it): `_advance` would do nothing (most acts)
+        if self._dirty and self.started and self.lockstep:
+            self._advance(now, out)
+        return out
+
+    def act(self, agent_id: str, act: Act, now: float) -> list[Command]:
+        """``handle(ActIn(agent_id, act), now)``, without the event made (the node's every
+        act)."""
+        out: list[Command] = []
+        self._act(agent_id, act, now, out)
+        if self._dirty and self.started and self.lockstep:
             self._advance(now, out)
         return out
 
@@ -263,8 +272,13 @@ class Clock:
         out.append(Place(agent_id, robots, shard_id, self._epoch + self._joins))
         member = Member(agent_id, robots, shard_id)
         self.members[agent_id] = member
+        self._recount()
         shard.members[agent_id] = member
         self._touch(shard_id)
+
+    def _recount(self) -> None:
+        """The members or their finished ones changed."""
+        self.all_finished = bool(self.members) and self._finished == len(self.members)
 
     def _new_shard(self) -> int:
         shard_id = self._next_shard
@@ -283,6 +297,7 @@ class Clock:
         shard = self.shards[m.shard]
         self.robots.difference_update(m.robot_ids)
         self._finished -= m.finished
+        self._recount()
         del shard.members[agent_id]
         shard.waiting.discard(agent_id)
         last = m.shard != SHARED and m.shard != self._pool
@@ -323,8 +338,9 @@ class Clock:
             self._stepping.add(shard_id)
         else:
             self._stepping.discard(shard_id)
-        if shard is not None:
-            self._dirty[shard_id] = None
+        # even a shard that went: the barrier may move with it (`handle` looks at no shard
+        # when nothing is dirty)
+        self._dirty[shard_id] = None
 
     def _barrier_tick(self) -> int | None:
         stepping = self._stepping
@@ -365,6 +381,7 @@ class Clock:
             # every other robot for the act timeout
             m.finished = True
             self._finished += 1
+            self._recount()
             self._set_barrier(m, False)
             log.info("agent %s finished: out of the barrier", agent_id)
         if not shard.waiting:  # the shard's last act of its tick: it may step now
@@ -412,11 +429,14 @@ class Clock:
 
     def _send_due(self, shard: Shard, now: float, out: list) -> None:
         """A sense of the shard's tick to every member of the barrier that has none yet."""
+        tick, waiting, deadline = shard.tick, shard.waiting, now + self.act_timeout_s
         for m in shard.members.values():
-            if m.stepping and m.sent_tick != shard.tick:
-                self._send(m, shard.tick, out)
-                shard.waiting.add(m.agent_id)
-                m.deadline = now + self.act_timeout_s
+            # `Member.stepping` and `_send`, inline: a pool's every member, every tick
+            if m.in_barrier and not m.finished and m.sent_tick != tick:
+                m.sent_tick = tick
+                out.append(Send(m.agent_id, tick))
+                waiting.add(m.agent_id)
+                m.deadline = deadline
 
     def _send(self, m: Member, tick: int, out: list) -> None:
         m.sent_tick = tick

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_protocol import PROTOCOL_VERSION
-from swarm_protocol.compiled import kernel
+from swarm_protocol.compiled import direct, kernel
 from swarm_protocol.messages import Act, Sense
 from world_server.trace import Trace, VisitTracker
 from world_server.world import World
@@ -92,9 +92,12 @@ class WorldLoop:
         # or it was placed (the next sense says where, under protocol embodied)
         self.began = np.zeros(n, bool)
         self._began = False  # any of them
+        # under protocol embodied, their senses carry the pose they begin from (`sense`)
+        self.start_poses = False
         self._full = True  # every slot holds a robot
         self._robots = 0
         self._take = _take()  # compiled (or loaded) now, before the first tick
+        self._take_direct = direct(self._take)
         # slot -> evaluations whose last act was never stepped: they end at the next step
         self.ends_due: dict[int, list[int]] = {}
         self.place_due: dict[int, np.ndarray] = {}  # slot -> (x, y, heading) after the step
@@ -181,7 +184,7 @@ class WorldLoop:
         self.tracker.resize(self.world.capacity)
 
     # -- one exchange ------------------------------------------------------------------------
-    def take_act(self, slots: np.ndarray, act: Act) -> None:
+    def take_act(self, slots: np.ndarray, act: Act, *, unchecked: bool = False) -> None:
         """Keep an agent's act (its robots' `slots`) for the next step.
 
         An evaluation's last act may never be stepped: the lockstep clock drops the late act of
@@ -190,9 +193,15 @@ class WorldLoop:
         backlog of senses in a burst, so acts replace each other before a step (a burst can
         pass over a whole evaluation). Such an evaluation still ends, at the next step, or its
         trace would never reach the observer.
+
+        `unchecked`: the kernel is called without numba's dispatch (`compiled.direct`), which
+        checks the types and layouts of its arguments (0.5 us of an act's 1 us). The caller
+        vouches for them: int64 `slots` and the act's arrays, C-contiguous, of the act's
+        message types (as an `ActReader`'s own are). The loop's own arrays always are: they
+        are made only by ``__init__`` and `_grow`, and changed in place.
         """
         # an act's arrays are C-contiguous (the agent's, or the codec's): the kernel checks
-        last = self._take(
+        last = (self._take_direct if unchecked else self._take)(
             slots, act.commands, act.evaluation, act.step, act.done, self.steps - 1,
             self.commands, self.step_of, self.eval_of, self.open_of, self.done_of,
         )  # fmt: skip
@@ -278,6 +287,7 @@ class WorldLoop:
         self.readings = readings if full else np.where(np.isnan(readings), 1.0, readings)
         self.trans, self.rot = trans, rot
         self.stepped_xy = xy
+        self.start_poses = self._began and self.protocol == "embodied"
         if not self.hold_commands:
             self.commands[:] = 0.0
         return ended
@@ -330,7 +340,7 @@ class WorldLoop:
             readings, trans, rot = self.readings[at], self.trans[at], self.rot[at]
             xy = self.stepped_xy[at] if position else None
         start = None
-        if self._began and self.protocol == "embodied":
+        if self.start_poses:
             began = self.began[slots]
             if began.any():
                 start = np.full((len(slots), 3), np.nan)

@@ -32,7 +32,6 @@ from swarm_protocol.kept import read_traces, write_traces
 from swarm_protocol.keys import Keys
 from swarm_protocol.messages import (
     ObserverProgress,
-    Sense,
     TraceMessage,
     WorldSnapshot,
     WorldStatus,
@@ -41,8 +40,7 @@ from swarm_protocol.messages import (
 from swarm_protocol.outbox import Outbox
 from swarm_protocol.robot import RobotConfig
 from swarm_protocol.served import sms_every
-from swarm_protocol.tickwire import ActReader, SenseWriter
-from world_server.clock import ActIn, Clock, Joined, Left, Timer
+from world_server.clock import Clock, Joined, Left, Timer
 from world_server.loop import Ended
 from world_server.shards import Shards
 from world_server.world import World, WorldConfig
@@ -114,7 +112,7 @@ class WorldNode:
             goal_radius_units=goal_radius_units,
             hold_commands=clock == "realtime",
             send_position=send_position,
-            on_sense=self._publish_sense,
+            on_payload=self._publish_sense,
             on_ended=self._publish_trace,
             on_ticked=self._ticked,
             on_joined=self._declare_sense,
@@ -122,10 +120,9 @@ class WorldNode:
             record_paths=sms_every > 0,
         )
         self._sense_pubs: dict[str, zenoh.Publisher] = {}
-        # each hosted agent's per-tick messages, read and written in one compiled call each
-        # (tickwire): its act reader and its sense writer
-        tickwire.load()  # their kernels, before the first tick
-        self._wire: dict[str, tuple[ActReader, SenseWriter]] = {}
+        # each hosted agent's acts are read, and its senses written, in one compiled call each
+        # (tickwire), by the reader and writer its `Hosted` holds
+        tickwire.load()  # the kernels, before the first tick
         # the agent id of each hosted agent's act key: parsing the key of every act costs more
         # than the lookup (a pure memo; an agent's entry goes when it leaves)
         self._act_agent: dict[str, str] = {}
@@ -173,9 +170,10 @@ class WorldNode:
     # -- events in, commands out ----------------------------------------------------------------
     def serve(self) -> None:
         clock = self.clock
+        due = clock.next_timer()  # an act never moves it: looked at again after other events
         while not self.stopping:  # once an event (every act): each check inline
             now = time.monotonic()
-            if now >= (due := clock.next_timer()):
+            if now >= due:
                 self.shards.carry_out(clock.handle(Timer(), now))
                 due = clock.next_timer()
             if now - self._status_time >= 1.0:
@@ -186,6 +184,8 @@ class WorldNode:
             except queue.Empty:
                 continue
             self._handle(event, time.monotonic())
+            if event[0] != "act":
+                due = clock.next_timer()
             if not self._started_said and self.clock.started:
                 # at once, not within the second: a short run may end before its first
                 # status, and the launcher would never see that every robot joined
@@ -207,11 +207,11 @@ class WorldNode:
                     raise MessageError("unknown-agent", f"act from {agent_id}, not a member")
                 self._act_agent[event[1]] = agent_id
                 # its arrays are the reader's: the clock takes it into the world's at once
-                act = self._wire[agent_id][0].read(event[2])
+                act = hosted.reader.read(event[2])
             except MessageError as err:
                 self.drops.add(err)
                 return
-            self.shards.carry_out(self.clock.handle(ActIn(agent_id, act), now))
+            self.shards.carry_out(self.clock.act(agent_id, act, now))
         elif kind == "alive":
             try:
                 agent_id, robots = self.keys.parse_agent_alive(event[2])
@@ -249,16 +249,13 @@ class WorldNode:
         self._sense_pubs[agent_id] = self.session.declare_publisher(
             self.keys.sense(agent_id), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        robots = self.shards.hosted[agent_id].robot_ids
-        self._wire[agent_id] = (ActReader(robots), SenseWriter(robots))
 
     def _undeclare_sense(self, agent_id: str) -> None:
         self._sense_pubs.pop(agent_id).undeclare()
-        del self._wire[agent_id]
         self._act_agent = {k: a for k, a in self._act_agent.items() if a != agent_id}
 
-    def _publish_sense(self, agent_id: str, sense: Sense) -> None:
-        self._sense_pubs[agent_id].put(self._wire[agent_id][1].write(sense))
+    def _publish_sense(self, agent_id: str, payload: bytes | bytearray) -> None:
+        self._sense_pubs[agent_id].put(payload)
 
     def _ticked(self, tick: int) -> None:
         now = time.perf_counter()

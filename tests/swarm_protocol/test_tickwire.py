@@ -298,3 +298,45 @@ def test_where_the_wire_order_is_not_the_machines_the_codec_reads_and_writes(mon
     got = reader.read(codec.encode(s))
     assert _same(got, s) and got.readings.base is not reader._floats
     assert _same(ActReader(a.robot_ids).read(codec.encode(a)), a)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("position", [False, True])
+def test_a_sense_written_from_a_worlds_rows_is_the_sense_of_those_rows(k, position):
+    """`write_rows` gathers the robots' rows of the world's arrays itself: the bytes are those
+    `write` makes of the sense of the same rows, whichever slots they are, in their order."""
+    n, rng = 9, np.random.default_rng(k)
+    readings, trans, rot = rng.random((n, 8)), rng.normal(size=n), rng.normal(size=n)
+    xy = rng.uniform(-50, 50, (n, 2))
+    ids = tuple(range(10, 10 + k))
+    writer = SenseWriter(ids)
+    for slots in ([0, 1, 2][:k], [8, 3, 5][:k], [4, 4, 4][:k]):
+        at = np.array(slots, np.int64)
+        sense = Sense(
+            TICKS[-1], ids, readings[at], trans[at], rot[at], xy[at] if position else None,
+            2**56 + 3,
+        )  # fmt: skip
+        want = bytes(SenseWriter(ids).write(sense))
+        got = writer.write_rows(
+            TICKS[-1], 2**56 + 3, at, readings, trans, rot, xy if position else None
+        )
+        assert got is not None and bytes(got) == want
+        assert _same(codec.decode(bytes(got), "sense", robot_ids=ids), sense)
+
+
+@pytest.mark.parametrize(
+    "slots, n_readings, tick",
+    [([9], 9, 0), ([-1], 9, 0), ([0, 1], 9, 0), ([0], 8, 0), ([0], 9, -1)],
+)
+def test_rows_that_do_not_fit_a_template_write_nothing(slots, n_readings, tick):
+    """A slot outside the world, another robot count, arrays of different lengths or a
+    negative tick: `write_rows` declines, and the template is left as it was."""
+    writer = SenseWriter((10,))
+    n = 9
+    before = bytes(writer.write_rows(3, 4, np.array([2], np.int64), np.ones((n, 8)),
+                                     np.zeros(n), np.zeros(n)))  # fmt: skip
+    got = writer.write_rows(
+        tick, 4, np.array(slots, np.int64), np.ones((n_readings, 8)), np.zeros(n), np.zeros(n)
+    )
+    assert got is None
+    assert bytes(writer._templates[0][0]) == before
