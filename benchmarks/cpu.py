@@ -14,10 +14,11 @@ rest of a swarm's tick does to the caches), the three kinds alternated in blocks
 Run it under ``taskset -c 1``.
 
 ``python -m benchmarks.cpu shell A K``: the world server's work for A agents of K robots in
-process, without zenoh: each agent's act read from its payload (`ActReader`), handed to the
-`Clock`, its commands carried out on the `Shards` (take, step, the next senses written as
-the node's `Shards` write them); then the same shards' steps alone. What a tick of the world's main
-thread costs beside its puts and its wake-ups. Run it under ``taskset -c 1``.
+process, without zenoh: each agent's act read from its payload (by its `Hosted` reader, as
+the node reads it), handed to the `Clock`, its commands carried out on the `Shards` (take,
+step, the next senses written as the node's `Shards` write them); then the same shards'
+steps alone. What a tick of the world's main thread costs beside its puts and its
+wake-ups. Run it under ``taskset -c 1``.
 
 Linux only (/proc). Figures in `docs/results/benchmarks.md`.
 """
@@ -201,7 +202,7 @@ def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int =
     from swarm_protocol import tickwire
     from swarm_protocol.config import RunConfig
     from swarm_protocol.messages import Act
-    from swarm_protocol.tickwire import ActReader, ActWriter
+    from swarm_protocol.tickwire import ActWriter
     from world_server.clock import ActIn, Clock, Joined
     from world_server.node import OWN_SHARD_ROBOTS
     from world_server.shards import Shards
@@ -211,7 +212,6 @@ def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int =
     run = RunConfig()
     names = [f"agent-{a}" for a in range(agents)]
     ids = {n: tuple(range(a * per_agent, (a + 1) * per_agent)) for a, n in enumerate(names)}
-    readers = {n: ActReader(ids[n]) for n in names}
     acts = {n: ActWriter(ids[n]) for n in names}
     count = [0]
 
@@ -237,7 +237,7 @@ def shell_costs(agents: int, per_agent: int, ticks: int = 3000, *, warmup: int =
             act = Act(clock.members[n].sent_tick, ids[n], cmd, evaluation, step, done)
             payload = bytes(acts[n].write(act))
             start = time.perf_counter()
-            read = readers[n].read(payload)
+            read = shards.hosted[n].reader.read(payload)  # as the node reads it
             shards.carry_out(clock.handle(ActIn(n, read), time.monotonic()))
             if t >= warmup:
                 spent += time.perf_counter() - start
