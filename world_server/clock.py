@@ -2,10 +2,11 @@
 state machine without zenoh and without a World.
 
 The world server's node turns what arrives into events (`Joined`, `Left`, `ActIn`, `Timer`),
-hands each to `Clock.handle` with the time, and carries out the commands it returns, in
-order: `Place` or `Remove` an agent's robots, `Take` an act, `Step` a shard's `WorldLoop`,
-`Send` a sense, and `Ticked` when every stepping shard has passed a tick. Tests drive it event
-by event (``tests/world_server/test_clock.py``).
+hands each to `Clock.handle` with the time (an act to `Clock.act`, the same without the event
+made), and carries out the commands it returns, in order: `Place` or `Remove` an agent's
+robots, `Take` an act, `Step` a shard's `WorldLoop`, `Send` a sense, and `Ticked` when every
+stepping shard has passed a tick. Tests drive it event by event
+(``tests/world_server/test_clock.py``).
 
 Shards: a shared arena is one shard; in an isolated arena an agent of ``own_shard_robots``
 robots or more gets a shard (a World) of its own, and smaller agents share one (stepping a

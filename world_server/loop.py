@@ -200,7 +200,8 @@ class WorldLoop:
         message types (as an `ActReader`'s own are). The loop's own arrays always are: they
         are made only by ``__init__`` and `_grow`, and changed in place.
         """
-        # an act's arrays are C-contiguous (the agent's, or the codec's): the kernel checks
+        # an act's arrays are C-contiguous (the agent's, or the codec's): checked, numba's
+        # dispatcher refuses any other
         last = (self._take_direct if unchecked else self._take)(
             slots, act.commands, act.evaluation, act.step, act.done, self.steps - 1,
             self.commands, self.step_of, self.eval_of, self.open_of, self.done_of,
