@@ -127,3 +127,12 @@ def test_the_loops_arrays_are_checked_for_type_and_layout():
         assert not _wired(loop), name
         setattr(loop, name, good)
     assert _wired(loop)
+
+
+@pytest.mark.parametrize("callbacks", [{}, {"on_sense": print, "on_payload": print}])
+def test_shards_need_exactly_one_way_to_hand_out_senses(callbacks):
+    with pytest.raises(ValueError, match="one of on_sense and on_payload"):
+        Shards(
+            World("hard", mode="isolated"), RunConfig(), goal_radius_units=20.0,
+            hold_commands=False, send_position=False, on_ended=print, **callbacks,
+        )  # fmt: skip
