@@ -359,48 +359,20 @@ def _write_act(out, at, tick, commands, evaluation, step, done):
     return True
 
 
-@kernel("b1(u1[::1], i8[::1], i8, i8, f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1])")
-def _write_sense(out, at, tick, inc, readings, trans, rot, xy, pose):
-    """Fill a sense's template (slots: tick, inc, f, the last) for as many robots as `trans`
-    has, with the position and start pose where the template has room for them; False
-    (writing nothing) if the arrays do not fit it."""
-    k = trans.shape[0]
-    size = 10 * k + 2 * xy.shape[0] + 3 * pose.shape[0]
-    if (
-        tick < 0 or inc < 0 or readings.shape[0] != k or readings.shape[1] != 8
-        or rot.shape[0] != k or (xy.shape[0] != k and xy.shape[0] != 0) or xy.shape[1] != 2
-        or (pose.shape[0] != k and pose.shape[0] != 0) or pose.shape[1] != 3
-        or at[2] + 8 * size != out.shape[0]
-    ):  # fmt: skip
-        return False
-    for p, value in ((at[0], tick), (at[1], inc)):  # uint 64, big-endian
-        t = value
-        for j in range(8):
-            out[p + 7 - j] = t & 0xFF
-            t >>= 8
-    p = at[2]  # the floats, one part after the other (an absent one is empty)
-    parts = (
-        readings.reshape(-1).view(np.uint8), trans.view(np.uint8), rot.view(np.uint8),
-        xy.reshape(-1).view(np.uint8), pose.reshape(-1).view(np.uint8),
-    )  # fmt: skip
-    for raw in parts:
-        for j in range(raw.shape[0]):
-            out[p + j] = raw[j]
-        p += raw.shape[0]
-    return True
-
-
-@kernel("b1(u1[::1], i8[::1], i8, i8, i8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1])")
-def _write_sense_rows(out, at, tick, inc, slots, readings, trans, rot, xy):
-    """Fill a sense's template of layout 0, or of layout 1 where `xy` has rows (the
-    position), with the rows `slots` of a world's arrays (N robots: readings (N, 8),
-    translation, rotation (N,), position (N, 2) or (0, 2)); False (writing nothing) if they do
-    not fit it. The sense's floats are `_write_sense`'s, gathered here."""
+@kernel("b1(u1[::1], i8[::1], i8, i8, i8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1],"
+        " f8[:, ::1])")  # fmt: skip
+def _write_sense(out, at, tick, inc, slots, readings, trans, rot, xy, pose):
+    """Fill a sense's template (slots: tick, inc, f, the last) with the rows `slots` of the
+    arrays of N robots: readings (N, 8), translation and rotation (N,), the position (N, 2)
+    and the start pose (N, 3), each of these two (0, ...) where the template has no room for
+    it. The parts go one after the other, each in the order of `slots`. False (writing
+    nothing) if they do not fit it."""
     k, n = slots.shape[0], trans.shape[0]
-    size = 10 * k + (2 * k if xy.shape[0] else 0)
+    size = 10 * k + (2 * k if xy.shape[0] else 0) + (3 * k if pose.shape[0] else 0)
     if (
         tick < 0 or inc < 0 or readings.shape[0] != n or readings.shape[1] != 8
         or rot.shape[0] != n or (xy.shape[0] != n and xy.shape[0] != 0) or xy.shape[1] != 2
+        or (pose.shape[0] != n and pose.shape[0] != 0) or pose.shape[1] != 3
         or at[2] + 8 * size != out.shape[0]
     ):  # fmt: skip
         return False
@@ -413,12 +385,13 @@ def _write_sense_rows(out, at, tick, inc, slots, readings, trans, rot, xy):
             out[p + 7 - j] = t & 0xFF
             t >>= 8
     p = at[2]
-    parts = (  # the bytes of each part, and of one robot's row of it
+    parts = (  # the bytes of each part, and of one robot's row of it (an absent part: none)
         (readings.reshape(-1).view(np.uint8), 64), (trans.view(np.uint8), 8),
         (rot.view(np.uint8), 8), (xy.reshape(-1).view(np.uint8), 16),
+        (pose.reshape(-1).view(np.uint8), 24),
     )  # fmt: skip
     for raw, row in parts:
-        if raw.shape[0] == 0:  # no position
+        if raw.shape[0] == 0:
             continue
         for j in range(k):
             at_row = slots[j] * row
@@ -478,8 +451,9 @@ class SenseWriter:
             ])  # fmt: skip
             self._templates.append((buf, at, np.frombuffer(buf, dtype=np.uint8)))
         self._no_xy, self._no_pose = np.zeros((0, 2)), np.zeros((0, 3))
-        self._write = _write_sense() if _NATIVE else None
-        self._rows = direct(_write_sense_rows()) if _NATIVE else None
+        self._every = np.arange(k, dtype=np.int64)  # a sense's own rows, in order (`write`)
+        self._write = _write_sense() if _NATIVE else None  # dispatched: checks its arguments
+        self._rows = direct(self._write) if _NATIVE else None  # `write_rows`: unchecked
 
     def write(self, sense: Sense) -> bytes | bytearray:
         xy, pose = sense.xy, sense.start_pose
@@ -489,8 +463,9 @@ class SenseWriter:
         ):  # fmt: skip
             buf, at, out = self._templates[(xy is not None) | (pose is not None) << 1]
             try:
-                if self._write(
-                    out, at, sense.tick, sense.incarnation, sense.readings,
+                # one row per robot (the kernel takes any rows, in the order of `_every`)
+                if len(sense.translation_units) == len(self._every) and self._write(
+                    out, at, sense.tick, sense.incarnation, self._every, sense.readings,
                     sense.translation_units, sense.rotation_deg,
                     self._no_xy if xy is None else xy, self._no_pose if pose is None else pose,
                 ):  # fmt: skip
@@ -516,7 +491,7 @@ class SenseWriter:
         buf, at, out = self._templates[xy is not None]
         if self._rows(
             out, at, tick, incarnation, slots, readings, translation, rotation,
-            self._no_xy if xy is None else xy,
+            self._no_xy if xy is None else xy, self._no_pose,
         ):  # fmt: skip
             return buf
         return None
@@ -525,4 +500,4 @@ class SenseWriter:
 def load() -> None:
     """Load (or compile) the readers' and writers' kernels now, before the first tick."""
     if _NATIVE:
-        _read(), _write_act(), _write_sense(), _write_sense_rows()
+        _read(), _write_act(), _write_sense()
